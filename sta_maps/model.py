@@ -1,0 +1,145 @@
+"""The STA map data model: layers of trapezoidal free cells, portals, inter-layer links.
+
+This is the contract between the map builder (sta_maps.build), the file format
+(sta_maps.io) and every consumer (planning, daemon). All coordinates are metres in the map's
+local frame (`Frame`: x east, y north), altitudes metres AMSL.
+
+A cell is a trapezoid (or triangle) with *vertical* left and right sides, stored as six
+numbers ``(xl, xr, ybl, ytl, ybr, ytr)``: the left side is the segment x = xl,
+y ∈ [ybl, ytl], the right side x = xr, y ∈ [ybr, ytr]; bottom and top edges are straight
+lines between the sides' ends. A triangle has ybl == ytl or ybr == ytr. Cells are stored for
+the whole map in one array, sorted by layer; ``layer_cell_start[k]:layer_cell_start[k+1]``
+are layer k's cells, and a cell's *id* (unique within its layer, used in files and
+GeoJSON) is its global index minus its layer's start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+
+from sta_maps.terrain import Frame
+
+# Column indices of `StaMap.cell_geom`.
+XL, XR, YBL, YTL, YBR, YTR = range(6)
+
+
+def trapezoid_area(geom: np.ndarray) -> np.ndarray:
+    """Area (m²) of cells given as an (N, 6) array: width × mean of the side lengths."""
+    g = np.asarray(geom, float)
+    return (g[:, XR] - g[:, XL]) * 0.5 * ((g[:, YTL] - g[:, YBL]) + (g[:, YTR] - g[:, YBR]))
+
+
+def trapezoid_centroid(geom: np.ndarray) -> np.ndarray:
+    """Area centroid (N, 2) of cells, exact for trapezoids and triangles with vertical sides."""
+    g = np.asarray(geom, float)
+    w = g[:, XR] - g[:, XL]
+    a = g[:, YTL] - g[:, YBL]  # left side length
+    b = g[:, YTR] - g[:, YBR]  # right side length
+    s = np.where(a + b > 0, a + b, 1.0)
+    # x: centroid of a trapezoid with parallel sides a (at xl) and b (at xr).
+    cx = g[:, XL] + w * (a + 2.0 * b) / (3.0 * s)
+    # y: average of the y-centroids of the two triangles (xl,ybl,ytl,·) split along a diagonal,
+    # weighted by area; written out for the quadrilateral (ybl, ybr, ytr, ytl).
+    # Triangle 1: (xl,ybl), (xr,ybr), (xr,ytr) — area ∝ b; triangle 2: (xl,ybl), (xr,ytr),
+    # (xl,ytl) — area ∝ a.
+    cy1 = (g[:, YBL] + g[:, YBR] + g[:, YTR]) / 3.0
+    cy2 = (g[:, YBL] + g[:, YTR] + g[:, YTL]) / 3.0
+    cy = (b * cy1 + a * cy2) / s
+    return np.column_stack([cx, cy])
+
+
+def trapezoid_polygons(geom: np.ndarray) -> np.ndarray:
+    """Shapely polygons (array) of cells; triangles come out with 3 distinct vertices."""
+    g = np.asarray(geom, float)
+    ring = np.stack(
+        [
+            np.column_stack([g[:, XL], g[:, YBL]]),
+            np.column_stack([g[:, XR], g[:, YBR]]),
+            np.column_stack([g[:, XR], g[:, YTR]]),
+            np.column_stack([g[:, XL], g[:, YTL]]),
+            np.column_stack([g[:, XL], g[:, YBL]]),
+        ],
+        axis=1,
+    )
+    return shapely.polygons(ring)
+
+
+@dataclass(frozen=True)
+class Layer:
+    """One altitude layer [z_lo_m, z_hi_m] (m AMSL) and its obstacles.
+
+    `obstacles` is the inflated obstacle set the cells avoid (what a collision check uses);
+    `obstacles_core` is the conservatively simplified terrain footprint before inflation.
+    Both are shapely (Multi)Polygons in the local frame; the domain boundary is a wall.
+    """
+
+    index: int
+    z_lo_m: float
+    z_hi_m: float
+    obstacles: shapely.Geometry
+    obstacles_core: shapely.Geometry
+    free_area_m2: float
+
+
+@dataclass(frozen=True)
+class StaMap:
+    """A Synthetic Terrain Avoidance map (see the module docstring for the cell layout).
+
+    Arrays (N cells, M portals, K links):
+    - `cell_geom` (N, 6) float64; `cell_layer` (N,) int32; `layer_cell_start` (L+1,) int64.
+    - `cell_centroid` (N, 2), `cell_area_m2` (N,).
+    - `portal_cells` (M, 2) int64 global cell indices, a < b, the left cell first where the
+      portal is vertical; `portal_seg` (M, 3): x_m, y_lo_m, y_hi_m of the shared vertical
+      segment (the pinch point is its midpoint); `portal_weight_m` (M,): centroid → pinch →
+      centroid length.
+    - `link_cells` (K, 2) global cell indices (cell of the lower layer first);
+      `link_overlap_m2` (K,); `link_overlap` (K,) shapely polygons of the overlap.
+    `domain` is the map's rectangle (xmin, ymin, xmax, ymax) in metres; `params` the build
+    parameters, `provenance` the DEM's name, sha256 and CRS, `stats` the build statistics.
+    """
+
+    frame: Frame
+    domain: tuple[float, float, float, float]
+    layers: tuple[Layer, ...]
+    cell_geom: np.ndarray
+    cell_layer: np.ndarray
+    layer_cell_start: np.ndarray
+    cell_centroid: np.ndarray
+    cell_area_m2: np.ndarray
+    portal_cells: np.ndarray
+    portal_seg: np.ndarray
+    portal_weight_m: np.ndarray
+    link_cells: np.ndarray
+    link_overlap_m2: np.ndarray
+    link_overlap: np.ndarray
+    params: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_cells(self) -> int:
+        return int(self.cell_geom.shape[0])
+
+    def layer_cells(self, layer: int) -> slice:
+        """Slice of the global cell arrays that holds `layer`'s cells."""
+        return slice(int(self.layer_cell_start[layer]), int(self.layer_cell_start[layer + 1]))
+
+    def cell_id(self, cell: int) -> int:
+        """Id of global cell `cell` within its layer."""
+        return int(cell - self.layer_cell_start[self.cell_layer[cell]])
+
+    def global_cell(self, layer: int, cell_id: int) -> int:
+        """Global index of cell `cell_id` of `layer`."""
+        return int(self.layer_cell_start[layer] + cell_id)
+
+    def layer_of_altitude(self, alt_amsl_m: float) -> int | None:
+        """Index of the layer whose [z_lo, z_hi] holds `alt_amsl_m` (the lowest if two share a
+        bound), or None."""
+        for layer in self.layers:
+            if layer.z_lo_m <= alt_amsl_m <= layer.z_hi_m:
+                return layer.index
+        return None

@@ -1,0 +1,3 @@
+"""Strata: the `strata` command line, tying together sta_maps, planning, sitl and daemon."""
+
+__version__ = "0.1.0"

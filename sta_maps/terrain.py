@@ -297,8 +297,8 @@ def read_dem(path: str | os.PathLike[str], *, crs: str | None = None,
         res = float(resolution_m)
         xmin, xmax = float(np.max(xs[[0, 3]])), float(np.min(xs[[1, 2]]))
         ymin, ymax = float(np.max(ys[[0, 1, 4]])), float(np.min(ys[[2, 3, 5]]))
-        nx = int(math.floor((xmax - xmin) / res)) + 1
-        ny = int(math.floor((ymax - ymin) / res)) + 1
+        nx = math.floor((xmax - xmin) / res) + 1
+        ny = math.floor((ymax - ymin) / res) + 1
         if nx < 2 or ny < 2:
             raise UserError(f"{p}: the cropped extent is smaller than 2 x 2 posts")
         from rasterio.transform import from_origin

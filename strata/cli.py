@@ -33,7 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     modules.sort(key=lambda m: (getattr(m, "ORDER", 10), m.__name__))
     bench_sub = None
     for module in modules:
-        result = module.register(sub)
+        register = getattr(module, "register", None)
+        result = register(sub) if register is not None else None
         if module.__name__.endswith(".bench"):
             bench_sub = result
     if bench_sub is not None:

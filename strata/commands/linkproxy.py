@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import threading
@@ -47,10 +48,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--listen {args.listen}: {exc.strerror}") from None
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with proxy:
-        try:
-            stop.wait(args.duration)
-        except KeyboardInterrupt:
-            pass
+    with proxy, contextlib.suppress(KeyboardInterrupt):
+        stop.wait(args.duration)
     print(json.dumps(proxy.stats.__dict__))
     return 0

@@ -204,12 +204,15 @@ def _open_npz(path: Path):  # type: ignore[no-untyped-def]
             west = float(d["xmin"])
             # The file's 'ymin' is the *northern* edge (row 0); take the larger as north.
             north = max(float(d["ymin"]), float(d["ymax"]))
-    except (KeyError, ValueError, OSError) as exc:
-        raise InputFileError(f"{path}: not a DEM npz with elevation/dx/dy/xmin/ymin ({exc})"
+    except Exception as exc:  # np.load raises many types on a damaged zip (EOF, BadZip, …)
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputFileError(f"{path}: not a DEM npz with elevation/dx/dy/xmin/ymin ({reason})"
                              ) from None
     if elev.ndim != 2 or elev.size == 0:
         raise InputFileError(f"{path}: 'elevation' is not a 2-D grid")
     mem = MemoryFile()
+    if not (np.isfinite([dx, dy, west, north]).all() and dx > 0 and dy > 0):
+        raise InputFileError(f"{path}: npz grid spacing/origin are not positive finite numbers")
     ds = mem.open(driver="GTiff", width=elev.shape[1], height=elev.shape[0], count=1,
                   dtype="float32", crs="EPSG:4326", nodata=np.nan,
                   transform=from_origin(west, north, dx, dy))
@@ -334,7 +337,8 @@ def _ground_spacing_m(transform, src_crs, frame: Frame, width: int, height: int)
 
     cj, ci = width / 2.0, height / 2.0
     pts_px = [(cj, ci), (cj + 1, ci), (cj, ci + 1)]
-    xy = [transform * p for p in pts_px]
+    xy = [(transform.a * c + transform.b * r + transform.c,
+           transform.d * c + transform.e * r + transform.f) for c, r in pts_px]
     tr = Transformer.from_crs(src_crs, frame.crs, always_xy=True)
     e, n = tr.transform([q[0] for q in xy], [q[1] for q in xy])
     dxm = math.hypot(e[1] - e[0], n[1] - n[0])

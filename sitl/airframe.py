@@ -1,0 +1,110 @@
+"""Aircraft parameters as data: the airframe TOML files in `sitl/airframes/` (JSBSim's lesson:
+aircraft are data files, the model is code).
+
+The parameters are the ones the source's performance assumptions need (dissertation III-2:
+coordinated turns limited by a maximum bank, eq. 3.2.4; climbs limited by a maximum flight
+path angle, III-2-2) plus the first-order time constants and rate limits of the point-mass
+model in `sitl.aircraft`. Angles are degrees in the file (the key says so) and radians here.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from strata.errors import InputFileError
+
+AIRFRAME_DIR = Path(__file__).resolve().parent / "airframes"
+GRAVITY_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """Performance and response parameters of one fixed-wing airframe (SI, radians)."""
+
+    name: str
+    description: str
+    wingspan_m: float
+    mass_kg: float
+    collision_radius_m: float
+    airspeed_cruise_mps: float
+    airspeed_min_mps: float
+    airspeed_max_mps: float
+    bank_max_rad: float
+    roll_rate_max_radps: float
+    roll_time_constant_s: float
+    airspeed_time_constant_s: float
+    flight_path_time_constant_s: float
+    climb_angle_max_rad: float
+    descent_angle_max_rad: float
+    throttle_cruise_pct: float
+
+    def min_turn_radius_m(self, airspeed_mps: float | None = None) -> float:
+        """R = V²/(g·tan φ_max) (eq. 3.2.4) at `airspeed_mps` (default: cruise)."""
+        v = self.airspeed_cruise_mps if airspeed_mps is None else airspeed_mps
+        return v * v / (GRAVITY_MPS2 * math.tan(self.bank_max_rad))
+
+
+# key in the file -> (field, factor to SI, lower bound, upper bound)
+_NUMERIC: dict[str, tuple[str, float, float, float]] = {
+    "wingspan_m": ("wingspan_m", 1.0, 0.05, 100.0),
+    "mass_kg": ("mass_kg", 1.0, 0.01, 1e5),
+    "collision_radius_m": ("collision_radius_m", 1.0, 0.01, 100.0),
+    "airspeed_cruise_mps": ("airspeed_cruise_mps", 1.0, 1.0, 300.0),
+    "airspeed_min_mps": ("airspeed_min_mps", 1.0, 1.0, 300.0),
+    "airspeed_max_mps": ("airspeed_max_mps", 1.0, 1.0, 300.0),
+    "bank_max_deg": ("bank_max_rad", math.pi / 180.0, 1.0, 80.0),
+    "roll_rate_max_degps": ("roll_rate_max_radps", math.pi / 180.0, 1.0, 720.0),
+    "roll_time_constant_s": ("roll_time_constant_s", 1.0, 0.01, 20.0),
+    "airspeed_time_constant_s": ("airspeed_time_constant_s", 1.0, 0.01, 60.0),
+    "flight_path_time_constant_s": ("flight_path_time_constant_s", 1.0, 0.01, 20.0),
+    "climb_angle_max_deg": ("climb_angle_max_rad", math.pi / 180.0, 0.5, 60.0),
+    "descent_angle_max_deg": ("descent_angle_max_rad", math.pi / 180.0, 0.5, 60.0),
+    "throttle_cruise_pct": ("throttle_cruise_pct", 1.0, 0.0, 100.0),
+}
+
+
+def known_airframes() -> tuple[str, ...]:
+    """Names of the airframes shipped in `sitl/airframes/`."""
+    return tuple(sorted(p.stem for p in AIRFRAME_DIR.glob("*.toml")))
+
+
+def airframe_from_dict(data: dict[str, object], source: str) -> Airframe:
+    """Validate a parsed airframe table; errors name `source` and the key."""
+    unknown = set(data) - set(_NUMERIC) - {"name", "description"}
+    if unknown:
+        raise InputFileError(f"{source}: unknown airframe key '{sorted(unknown)[0]}'")
+    values: dict[str, object] = {
+        "name": str(data.get("name", Path(source).stem)),
+        "description": str(data.get("description", "")),
+    }
+    for key, (field, factor, lo, hi) in _NUMERIC.items():
+        if key not in data:
+            raise InputFileError(f"{source}: missing airframe key '{key}'")
+        raw = data[key]
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise InputFileError(f"{source}: '{key}' must be a number, got {raw!r}")
+        if not (lo <= float(raw) <= hi) or not math.isfinite(float(raw)):
+            raise InputFileError(f"{source}: '{key}' = {raw} is outside {lo} … {hi}")
+        values[field] = float(raw) * factor
+    af = Airframe(**values)  # type: ignore[arg-type]
+    if not (af.airspeed_min_mps < af.airspeed_cruise_mps < af.airspeed_max_mps):
+        raise InputFileError(f"{source}: need airspeed_min_mps < airspeed_cruise_mps < "
+                             f"airspeed_max_mps")
+    return af
+
+
+def load_airframe(name_or_path: str | Path) -> Airframe:
+    """An airframe by shipped name (e.g. 'yak54') or from a TOML file path."""
+    text = str(name_or_path)
+    path = AIRFRAME_DIR / f"{text}.toml" if text in known_airframes() else Path(text)
+    if not path.is_file():
+        raise InputFileError(f"airframe '{text}': not a shipped airframe "
+                             f"({', '.join(known_airframes())}) and no such file")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputFileError(f"{path}: not a readable TOML airframe ({exc})") from None
+    return airframe_from_dict(data, str(path))

@@ -1,0 +1,662 @@
+"""The MAVLink mission microservice, client side, as explicit state machines (issue 6).
+
+Modelled on MAVSDK's mission transfer: each transfer is a small state machine that is
+*given* its sender and clock, is fed the messages that arrive (`handle`) and is polled for
+timeouts (`poll`); it never blocks, sleeps or reads a wall clock, so the same code runs over
+a real link and in a test with virtual time.
+
+Transfers (`Transfer` subclasses): `Download` (REQUEST_LIST → COUNT → REQUEST_INT/ITEM_INT …
+→ ACK), `Upload` (COUNT → the autopilot requests every item → ACK), `PartialWrite`
+(WRITE_PARTIAL_LIST start..end → requests → ACK) and `SetCurrent` (MISSION_SET_CURRENT →
+MISSION_CURRENT). Timeouts follow the MAVLink mission-protocol recommendation: 1500 ms for a
+protocol step, 250 ms per item while downloading, 5 retries of the last message.
+
+`MissionRevision` runs the safe revision sequence (docs/daemon.md, "Mission revision"):
+ArduPilot's upload is not atomic (MISSION_COUNT truncates and items are then replaced one
+by one), so the sequence first writes a one-item *guard* (loiter) just after the last item
+the old and new missions share, then writes the new tail behind the guard, then replaces
+the guard by the new item (a one-item write: atomic), then reads the whole mission back.
+At every instant the autopilot holds either the old mission, the old mission cut by a
+guard, the new mission cut by a guard, or the new mission: each is consistent and flyable.
+Any failure reads the mission back and runs the same sequence towards the last good
+mission; the outcome is an `UploadResult`.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from daemon.mission_items import (
+    MAV_CMD_NAV_LOITER_UNLIM,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MAV_MISSION_TYPE_MISSION,
+    Mission,
+    MissionItem,
+    common_prefix_len,
+    make_mission,
+    missions_equal,
+)
+
+PROTOCOL_TIMEOUT_S = 1.5
+ITEM_TIMEOUT_S = 0.25
+MAX_RETRIES = 5
+
+MAV_MISSION_ACCEPTED = 0
+
+
+class Sender(Protocol):
+    """Sends one pymavlink message to the autopilot."""
+
+    def send(self, msg: Any) -> None: ...
+
+
+Clock = Callable[[], float]
+
+
+class TransferStatus(enum.Enum):
+    """Where a transfer is: still running, or how it ended."""
+
+    RUNNING = "running"
+    DONE = "done"
+    TIMEOUT = "timeout"  # retries exhausted
+    REJECTED = "rejected"  # the autopilot answered MISSION_ACK with an error
+    CANCELLED = "cancelled"
+
+
+@dataclass(frozen=True)
+class TransferStatistics:
+    """Counts of one transfer (immutable snapshot)."""
+
+    messages_sent: int
+    retries: int
+    ignored_messages: int
+    ack_type: int | None
+
+
+class Transfer:
+    """Base of the transfer state machines: a sender, a clock, a timeout with retries.
+
+    Subclasses implement `_start`, `_on_message` and `_resend`. After `start()`, feed every
+    received mission-protocol message to `handle()` and call `poll()` regularly.
+    """
+
+    name = "transfer"
+
+    def __init__(self, sender: Sender, clock: Clock, *, target_system: int,
+                 target_component: int, timeout_s: float = PROTOCOL_TIMEOUT_S,
+                 max_retries: int = MAX_RETRIES) -> None:
+        if timeout_s <= 0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+        if max_retries < 0:
+            raise ValueError(f"max_retries must be ≥ 0, got {max_retries}")
+        self._sender = sender
+        self._clock = clock
+        self.target_system = target_system
+        self.target_component = target_component
+        self._timeout_s = timeout_s
+        self._max_retries = max_retries
+        self._deadline = float("inf")
+        self._retries_left = max_retries
+        self.status = TransferStatus.RUNNING
+        self.error: str = ""
+        self._sent = 0
+        self._retries = 0
+        self._ignored = 0
+        self._ack_type: int | None = None
+        self._started = False
+
+    # -- driver interface ------------------------------------------------------------
+    def start(self) -> None:
+        if self._started:
+            raise RuntimeError(f"{self.name} already started")
+        self._started = True
+        self._start()
+
+    def handle(self, msg: Any) -> None:
+        """Feed one received message (others' messages and non-mission types are ignored)."""
+        if self.status is not TransferStatus.RUNNING or not self._started:
+            return
+        if msg.get_srcSystem() != self.target_system:
+            return
+        self._on_message(msg)
+
+    def poll(self) -> None:
+        """Check the timeout: resend the last message, or give up after the retries."""
+        if self.status is not TransferStatus.RUNNING or not self._started:
+            return
+        if self._clock() < self._deadline:
+            return
+        if self._retries_left <= 0:
+            self._finish(TransferStatus.TIMEOUT, f"{self.name}: no answer after "
+                         f"{self._max_retries} retries")
+            return
+        self._retries_left -= 1
+        self._retries += 1
+        self._resend()
+
+    def cancel(self) -> None:
+        if self.status is TransferStatus.RUNNING:
+            self._finish(TransferStatus.CANCELLED, f"{self.name}: cancelled")
+
+    @property
+    def done(self) -> bool:
+        return self.status is not TransferStatus.RUNNING
+
+    def statistics(self) -> TransferStatistics:
+        return TransferStatistics(self._sent, self._retries, self._ignored, self._ack_type)
+
+    # -- helpers for subclasses --------------------------------------------------------
+    def _send(self, msg: Any, timeout_s: float | None = None, *, progress: bool = False) -> None:
+        """Send `msg` and arm the timeout; `progress` resets the retry budget (a step done)."""
+        self._sender.send(msg)
+        self._sent += 1
+        if progress:
+            self._retries_left = self._max_retries
+        self._deadline = self._clock() + (self._timeout_s if timeout_s is None else timeout_s)
+
+    def _ignore(self) -> None:
+        self._ignored += 1
+
+    def _finish(self, status: TransferStatus, error: str = "") -> None:
+        self.status = status
+        self.error = error
+        self._deadline = float("inf")
+
+    def _on_ack(self, msg: Any, *, complete: bool) -> None:
+        if int(getattr(msg, "mission_type", 0)) != MAV_MISSION_TYPE_MISSION:
+            self._ignore()
+            return
+        self._ack_type = int(msg.type)
+        if msg.type != MAV_MISSION_ACCEPTED:
+            self._finish(TransferStatus.REJECTED, f"{self.name}: MISSION_ACK type {msg.type}")
+        elif complete:
+            self._finish(TransferStatus.DONE)
+        else:  # an ACCEPTED ack before all items went out is not a success
+            self._finish(TransferStatus.REJECTED, f"{self.name}: premature MISSION_ACK")
+
+    def _start(self) -> None:
+        raise NotImplementedError
+
+    def _on_message(self, msg: Any) -> None:
+        raise NotImplementedError
+
+    def _resend(self) -> None:
+        raise NotImplementedError
+
+
+class Download(Transfer):
+    """Read the whole mission: REQUEST_LIST → COUNT → REQUEST_INT(i)/ITEM_INT(i) → ACK."""
+
+    name = "download"
+
+    def __init__(self, sender: Sender, clock: Clock, **kw: Any) -> None:
+        super().__init__(sender, clock, **kw)
+        self._count: int | None = None
+        self._items: list[MissionItem] = []
+        self.mission: Mission | None = None
+
+    def _start(self) -> None:
+        self._send(mavlink.MAVLink_mission_request_list_message(
+            self.target_system, self.target_component, MAV_MISSION_TYPE_MISSION))
+
+    def _request(self, seq: int, *, progress: bool) -> None:
+        self._send(mavlink.MAVLink_mission_request_int_message(
+            self.target_system, self.target_component, seq, MAV_MISSION_TYPE_MISSION),
+            ITEM_TIMEOUT_S, progress=progress)
+
+    def _resend(self) -> None:
+        if self._count is None:
+            self._start()
+        else:
+            self._request(len(self._items), progress=False)
+
+    def _on_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if int(getattr(msg, "mission_type", 0)) != MAV_MISSION_TYPE_MISSION:
+            self._ignore()
+        elif kind == "MISSION_COUNT":
+            if self._count is not None:
+                self._ignore()  # duplicate
+                return
+            self._count = int(msg.count)
+            if self._count == 0:
+                self._complete()
+            else:
+                self._request(0, progress=True)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            if self._count is None or int(msg.seq) != len(self._items):
+                self._ignore()  # duplicate or out of order: the expected one is re-requested
+                return
+            self._items.append(MissionItem.from_message(msg))
+            if len(self._items) == self._count:
+                self._complete()
+            else:
+                self._request(len(self._items), progress=True)
+        elif kind == "MISSION_ACK" and msg.type != MAV_MISSION_ACCEPTED:
+            self._ack_type = int(msg.type)
+            self._finish(TransferStatus.REJECTED, f"download: MISSION_ACK type {msg.type}")
+        else:
+            self._ignore()
+
+    def _complete(self) -> None:
+        self._sender.send(mavlink.MAVLink_mission_ack_message(
+            self.target_system, self.target_component, MAV_MISSION_ACCEPTED,
+            MAV_MISSION_TYPE_MISSION))
+        self._sent += 1
+        self.mission = tuple(self._items)
+        self._finish(TransferStatus.DONE)
+
+
+class _Write(Transfer):
+    """Shared part of Upload and PartialWrite: answer item requests in [first, last]."""
+
+    def __init__(self, sender: Sender, clock: Clock, items: Sequence[MissionItem],
+                 first: int, **kw: Any) -> None:
+        super().__init__(sender, clock, **kw)
+        if not items:
+            raise ValueError(f"{self.name}: no items to write")
+        for k, item in enumerate(items):
+            if item.seq != first + k:
+                raise ValueError(f"{self.name}: item {k} has seq {item.seq}, expected "
+                                 f"{first + k}")
+        self._items = tuple(items)
+        self._first = first
+        self._last = first + len(items) - 1
+        self._highest_sent = first - 1
+        self._last_msg: Any = None
+
+    def _open(self) -> Any:
+        raise NotImplementedError
+
+    def _start(self) -> None:
+        self._last_msg = self._open()
+        self._send(self._last_msg)
+
+    def _resend(self) -> None:
+        self._send(self._last_msg)
+
+    def _on_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if int(getattr(msg, "mission_type", 0)) != MAV_MISSION_TYPE_MISSION:
+                self._ignore()
+                return
+            seq = int(msg.seq)
+            if not self._first <= seq <= self._last or seq > self._highest_sent + 1:
+                self._ignore()  # outside our range or skipping ahead: never invent items
+                return
+            progress = seq > self._highest_sent
+            self._highest_sent = max(self._highest_sent, seq)
+            self._last_msg = self._items[seq - self._first].to_message(
+                _ENCODER, self.target_system, self.target_component)
+            self._send(self._last_msg, progress=progress)
+        elif kind == "MISSION_ACK":
+            self._on_ack(msg, complete=self._highest_sent == self._last)
+        else:
+            self._ignore()
+
+
+class Upload(_Write):
+    """Write a whole mission: COUNT(n) → the autopilot requests items 0..n-1 → ACK."""
+
+    name = "upload"
+
+    def __init__(self, sender: Sender, clock: Clock, mission: Sequence[MissionItem],
+                 **kw: Any) -> None:
+        super().__init__(sender, clock, mission, 0, **kw)
+
+    def _open(self) -> Any:
+        return mavlink.MAVLink_mission_count_message(
+            self.target_system, self.target_component, len(self._items),
+            MAV_MISSION_TYPE_MISSION)
+
+
+class PartialWrite(_Write):
+    """Replace items first..last in place: WRITE_PARTIAL_LIST → requests → ACK.
+
+    ArduPilot accepts `last` up to the current count (the item at index `count` is then
+    appended), so a partial write can grow the mission by at most one item.
+    """
+
+    name = "partial_write"
+
+    def __init__(self, sender: Sender, clock: Clock, items: Sequence[MissionItem],
+                 **kw: Any) -> None:
+        super().__init__(sender, clock, items, items[0].seq if items else 0, **kw)
+
+    def _open(self) -> Any:
+        return mavlink.MAVLink_mission_write_partial_list_message(
+            self.target_system, self.target_component, self._first, self._last,
+            MAV_MISSION_TYPE_MISSION)
+
+
+class SetCurrent(Transfer):
+    """MISSION_SET_CURRENT(seq), done when MISSION_CURRENT reports seq."""
+
+    name = "set_current"
+
+    def __init__(self, sender: Sender, clock: Clock, seq: int, **kw: Any) -> None:
+        super().__init__(sender, clock, **kw)
+        if seq < 0:
+            raise ValueError(f"set_current: seq must be ≥ 0, got {seq}")
+        self.seq = seq
+
+    def _start(self) -> None:
+        self._send(mavlink.MAVLink_mission_set_current_message(
+            self.target_system, self.target_component, self.seq))
+
+    _resend = _start
+
+    def _on_message(self, msg: Any) -> None:
+        if msg.get_type() == "MISSION_CURRENT" and int(msg.seq) == self.seq:
+            self._finish(TransferStatus.DONE)
+        else:
+            self._ignore()
+
+
+_ENCODER = mavlink.MAVLink(None)
+
+
+# ---------------------------------------------------------------------------------------
+# The revision sequence: planned as a list of operations by a pure function.
+# ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class WriteItems:
+    """One partial write of consecutive items (atomic when it is a single item)."""
+
+    items: Mission
+    purpose: str
+
+
+@dataclass(frozen=True)
+class UploadAll:
+    """A full upload (MISSION_COUNT); only ever used with a guard in place, or to truncate."""
+
+    mission: Mission
+    purpose: str
+
+
+Operation = WriteItems | UploadAll
+
+
+def guard_item(mission: Sequence[MissionItem], seq: int) -> MissionItem:
+    """The guard placed at `seq`: loiter without limit at the last positioned item before it.
+
+    Reaching the guard, the aircraft circles a point it was going to fly through anyway
+    (the end of the shared part of both missions); with no such point it loiters where it is
+    (ArduPilot reads lat/lon 0 and altitude 0 as "here").
+    """
+    for item in reversed(mission[1:seq]):
+        if item.has_position:
+            return MissionItem(seq=seq, frame=item.frame, command=MAV_CMD_NAV_LOITER_UNLIM,
+                               x_e7=item.x_e7, y_e7=item.y_e7, z_m=item.z_m)
+    return MissionItem(seq=seq, frame=MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                       command=MAV_CMD_NAV_LOITER_UNLIM)
+
+
+def plan_transition(actual: Mission, target: Mission, current_seq: int) -> list[Operation]:
+    """Operations that take the autopilot from `actual` to `target` through flyable states.
+
+    `current_seq` is the item the aircraft flies now; g = max(first differing item, current)
+    is the guard index, so the current item is never changed except by the guard itself.
+    1. write `guard_item` at g (one item: atomic; appends if g == len(actual));
+    2. write the rest behind the guard: with an unchanged length, partial writes of the
+       already-flown items that differ and of target[g+1:]; else one full upload of
+       target[:g] (identical or already flown), the guard, target[g+1:] — MISSION_COUNT's
+       truncation then never reaches the guard;
+    3. write target[g] over the guard (one item: atomic).
+    A target that is a prefix of `actual` is a truncation: one full upload of identical items.
+    """
+    if not target:
+        raise ValueError("target mission is empty (item 0 is home)")
+    if current_seq >= len(target):
+        raise ValueError(f"target has {len(target)} items; it must keep the current item "
+                         f"{current_seq}")
+    if missions_equal(actual, target):
+        return []
+    prefix = common_prefix_len(actual, target)
+    if prefix == len(target):
+        return [UploadAll(target, "truncate to the new length")]
+    g = max(prefix, current_seq, 1)
+    guard = guard_item(target, g)
+    ops: list[Operation] = [WriteItems((guard,), f"guard at {g}")]
+    tail = target[g + 1:]
+    if len(target) == len(actual):
+        if prefix < g:
+            ops.append(WriteItems(target[prefix:g], f"flown items {prefix}..{g - 1}"))
+        if tail:
+            ops.append(WriteItems(tail, f"tail {g + 1}..{len(target) - 1}"))
+    else:
+        ops.append(UploadAll((*target[:g], guard, *tail),
+                             f"count {len(target)}, tail {g + 1}.. behind the guard"))
+    ops.append(WriteItems((target[g],), f"replace guard at {g}"))
+    return ops
+
+
+class UploadResult(enum.Enum):
+    """The outcome of a mission revision (the autopilot's mission was read back each time)."""
+
+    ACCEPTED = "accepted"  # the new mission is on the autopilot, verified by read-back
+    RESTORED = "restored"  # the revision failed; the last good mission is back, verified
+    GUARDED = "guarded"  # revision and restore failed; the stored mission ends at a guard
+    UNKNOWN = "unknown"  # no read-back possible (link down): state unverified
+
+
+class RevisionPhase(enum.Enum):
+    READ = "read"
+    APPLY = "apply"
+    VERIFY = "verify"
+    SET_CURRENT = "set_current"
+    RESTORE_READ = "restore_read"
+    RESTORE_APPLY = "restore_apply"
+    RESTORE_VERIFY = "restore_verify"
+    FINISHED = "finished"
+
+
+@dataclass(frozen=True)
+class RevisionReport:
+    """What a revision did: result, reason, the mission read back last, and counts."""
+
+    result: UploadResult
+    reason: str
+    mission: Mission | None
+    transfers: int
+    retries: int
+    elapsed_s: float
+    log: tuple[str, ...] = field(default=())
+
+
+class MissionRevision:
+    """Drive the revision sequence from the last good mission to `target`.
+
+    `last_good` is the mission known (read back) to be on the autopilot; `current_seq`
+    returns the item the aircraft flies now (from MISSION_CURRENT, read when each step is
+    planned). If `set_current` is given it is sent after the verified write. When the
+    aircraft is at the guard when it is replaced, the item is re-started (set current), as
+    ArduPilot lets a replaced current item run on.
+    """
+
+    def __init__(self, sender: Sender, clock: Clock, *, last_good: Mission, target: Sequence[
+                 MissionItem], current_seq: Callable[[], int], target_system: int,
+                 target_component: int, set_current: int | None = None,
+                 timeout_s: float = PROTOCOL_TIMEOUT_S, max_retries: int = MAX_RETRIES,
+                 read_first: bool = True) -> None:
+        self._sender = sender
+        self._clock = clock
+        self._kw = dict(target_system=target_system, target_component=target_component,
+                        timeout_s=timeout_s, max_retries=max_retries)
+        self.last_good = tuple(last_good)
+        self.target = make_mission(target)
+        self._current_seq = current_seq
+        self._set_current = set_current
+        self._t0 = clock()
+        self._ops: list[Operation] = []
+        self._transfer: Transfer | None = None
+        self._transfers = 0
+        self._retries = 0
+        self._failure = ""
+        self._guard_seq: int | None = None
+        self._guards: dict[int, MissionItem] = {}
+        self._verified: Mission = ()
+        self._log: list[str] = []
+        self.phase = RevisionPhase.READ
+        self.report: RevisionReport | None = None
+        self._read_first = read_first
+
+    # -- driver interface --------------------------------------------------------------
+    def start(self) -> None:
+        if self._read_first:
+            self._begin_download(RevisionPhase.READ)
+        else:
+            self._plan_and_apply(self.last_good, self.target, RevisionPhase.APPLY)
+
+    def handle(self, msg: Any) -> None:
+        if self._transfer is not None:
+            self._transfer.handle(msg)
+            self._advance()
+
+    def poll(self) -> None:
+        if self._transfer is not None:
+            self._transfer.poll()
+            self._advance()
+
+    @property
+    def done(self) -> bool:
+        return self.report is not None
+
+    # -- internals ---------------------------------------------------------------------
+    def _note(self, text: str) -> None:
+        self._log.append(f"{self._clock() - self._t0:7.3f}s {self.phase.value}: {text}")
+
+    def _run(self, transfer: Transfer) -> None:
+        self._transfer = transfer
+        self._transfers += 1
+        transfer.start()
+
+    def _begin_download(self, phase: RevisionPhase) -> None:
+        self.phase = phase
+        self._run(Download(self._sender, self._clock, **self._kw))
+
+    def _plan_and_apply(self, actual: Mission, target: Mission, phase: RevisionPhase) -> None:
+        self.phase = phase
+        try:
+            self._ops = plan_transition(actual, target, self._current_seq())
+        except ValueError as exc:
+            self._fail(str(exc))
+            return
+        self._guard_seq = None
+        for op in self._ops:
+            if isinstance(op, WriteItems) and op.purpose.startswith("guard"):
+                self._guard_seq = op.items[0].seq
+                self._guards[self._guard_seq] = op.items[0]
+        self._note(f"{len(self._ops)} operations: " + "; ".join(op.purpose for op in self._ops))
+        self._next_op()
+
+    def _next_op(self) -> None:
+        if not self._ops:
+            self._begin_download(RevisionPhase.VERIFY if self.phase is RevisionPhase.APPLY
+                                 else RevisionPhase.RESTORE_VERIFY)
+            return
+        op = self._ops.pop(0)
+        if isinstance(op, WriteItems):
+            self._run(PartialWrite(self._sender, self._clock, op.items, **self._kw))
+        else:
+            self._run(Upload(self._sender, self._clock, op.mission, **self._kw))
+
+    def _advance(self) -> None:
+        t = self._transfer
+        if t is None or not t.done:
+            return
+        self._retries += t.statistics().retries
+        self._transfer = None
+        if t.status is TransferStatus.DONE:
+            self._on_transfer_done(t)
+        else:
+            self._note(t.error)
+            self._on_transfer_failed(t)
+
+    def _on_transfer_done(self, t: Transfer) -> None:
+        phase = self.phase
+        if phase is RevisionPhase.READ:
+            assert isinstance(t, Download) and t.mission is not None
+            self.last_good = t.mission
+            self._plan_and_apply(t.mission, self.target, RevisionPhase.APPLY)
+        elif phase in (RevisionPhase.APPLY, RevisionPhase.RESTORE_APPLY):
+            self._next_op()
+        elif phase is RevisionPhase.VERIFY:
+            assert isinstance(t, Download)
+            if t.mission is not None and missions_equal(t.mission, self.target):
+                self._verified = t.mission
+                seq = self._set_current
+                if seq is None and self._guard_seq is not None and \
+                        self._current_seq() == self._guard_seq:
+                    seq = self._guard_seq
+                if seq is None:
+                    self._finish(UploadResult.ACCEPTED, "verified by read-back", t.mission)
+                else:
+                    self.phase = RevisionPhase.SET_CURRENT
+                    self._run(SetCurrent(self._sender, self._clock, seq, **self._kw))
+            else:
+                self._failure = "read-back differs from the uploaded mission"
+                self._note(self._failure)
+                self._restore(t.mission)
+        elif phase is RevisionPhase.SET_CURRENT:
+            self._finish(UploadResult.ACCEPTED, "verified by read-back; current set",
+                         self._verified)
+        elif phase is RevisionPhase.RESTORE_READ:
+            assert isinstance(t, Download) and t.mission is not None
+            self._plan_and_apply(t.mission, self.last_good, RevisionPhase.RESTORE_APPLY)
+        elif phase is RevisionPhase.RESTORE_VERIFY:
+            assert isinstance(t, Download)
+            if t.mission is not None and missions_equal(t.mission, self.last_good):
+                self._finish(UploadResult.RESTORED, f"{self._failure}; last good mission "
+                             "restored and verified", t.mission)
+            else:
+                self._finish_unrestored(t.mission, "restore read-back differs")
+
+    def _on_transfer_failed(self, t: Transfer) -> None:
+        phase = self.phase
+        if phase is RevisionPhase.READ:
+            self._finish(UploadResult.UNKNOWN, f"initial read failed: {t.error}", None)
+        elif phase in (RevisionPhase.APPLY, RevisionPhase.VERIFY):
+            self._failure = t.error
+            self._restore(None)
+        elif phase is RevisionPhase.SET_CURRENT:
+            # the verified mission stands; only the jump failed
+            self._finish(UploadResult.ACCEPTED, f"verified; {t.error}", self._verified)
+        else:
+            self._finish_unrestored(None, t.error)
+
+    def _restore(self, read_back: Mission | None) -> None:
+        if read_back is not None:
+            self._plan_and_apply(read_back, self.last_good, RevisionPhase.RESTORE_APPLY)
+        else:
+            self._begin_download(RevisionPhase.RESTORE_READ)
+
+    def _finish_unrestored(self, mission: Mission | None, why: str) -> None:
+        held = [seq for seq, item in self._guards.items()
+                if mission is not None and seq < len(mission) and mission[seq] == item]
+        if held:
+            self._finish(UploadResult.GUARDED, f"{self._failure}; restore failed ({why}); "
+                         f"mission holds the guard at {held[0]}", mission)
+        else:
+            self._finish(UploadResult.UNKNOWN, f"{self._failure}; restore failed ({why})",
+                         mission)
+
+    def _fail(self, why: str) -> None:
+        self._failure = why
+        self._finish(UploadResult.RESTORED if self.phase is RevisionPhase.APPLY
+                     else UploadResult.UNKNOWN, why, self.last_good)
+
+    def _finish(self, result: UploadResult, reason: str, mission: Mission | None) -> None:
+        self._note(f"{result.value}: {reason}")
+        self.phase = RevisionPhase.FINISHED
+        self.report = RevisionReport(result, reason, mission, self._transfers, self._retries,
+                                     self._clock() - self._t0, tuple(self._log))
+

@@ -16,6 +16,7 @@ GeoJSON) is its global index minus its layer's start.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -143,3 +144,44 @@ class StaMap:
             if layer.z_lo_m <= alt_amsl_m <= layer.z_hi_m:
                 return layer.index
         return None
+
+    # --- additions (sta_maps owner): point location and convenience queries ---------------
+
+    @cached_property
+    def _locator(self):  # type: ignore[no-untyped-def]
+        from sta_maps.locate import CellLocator
+
+        return CellLocator.build(self.cell_geom, self.layer_cell_start)
+
+    def locate(self, xy: np.ndarray, layer: int) -> np.ndarray:
+        """Global cell index (N,) int64 of `layer` containing each point of `xy` (N, 2) in
+        metres, or -1 where the point is in no cell (obstacle, wall band, outside).
+
+        Vectorised (slab search + binary search on bottom edges); the index is built on the
+        first call and kept with the map.
+        """
+        return self._locator.locate(xy, layer)
+
+    def is_free(self, xy: np.ndarray, layer: int) -> np.ndarray:
+        """(N,) bool: the points lie in a free cell of `layer` (the authoritative free test:
+        it also excludes the wall band along the domain boundary)."""
+        return self.locate(xy, layer) >= 0
+
+    @property
+    def n_layers(self) -> int:
+        return len(self.layers)
+
+    def cell_polygons(self, layer: int | None = None) -> np.ndarray:
+        """Shapely polygons of all cells, or of one layer's cells."""
+        g = self.cell_geom if layer is None else self.cell_geom[self.layer_cells(layer)]
+        return trapezoid_polygons(g)
+
+    def neighbours(self, cell: int) -> np.ndarray:
+        """Global indices of the cells sharing a portal with global cell `cell`."""
+        pc = self.portal_cells
+        return np.concatenate([pc[pc[:, 0] == cell, 1], pc[pc[:, 1] == cell, 0]])
+
+    def pinch_points(self) -> np.ndarray:
+        """(M, 2) midpoints of the portals (the source's pinch points), metres."""
+        s = self.portal_seg
+        return np.column_stack([s[:, 0], 0.5 * (s[:, 1] + s[:, 2])])

@@ -1,0 +1,259 @@
+"""The `.sta` file: a versioned, integrity-checked container for a `StaMap` (the source's
+"STA file" produced by the AMWG, step F). The schema is documented in docs/sta_format.md.
+
+Layout (all integers little-endian)::
+
+    magic         10 bytes  b"STRATA-STA"
+    header_len     8 bytes  uint64
+    header         JSON, UTF-8 (format_version, frame, domain, layers, params,
+                   provenance, stats, array manifest)
+    payload_len    8 bytes  uint64
+    payload        an uncompressed numpy .npz (no pickles): the arrays of the manifest
+    digest        32 bytes  sha256(magic ‖ header_len ‖ header ‖ payload_len ‖ payload)
+
+Reading checks, in order: magic (not a map), lengths (truncated), header JSON and
+`format_version` (wrong version), digest (corrupt or tampered), arrays against the manifest.
+Every failure is an `InputFileError` naming the file and the problem. Writing is atomic:
+a temp file in the target directory, fsync, `os.replace`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import struct
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+
+from sta_maps.model import Layer, StaMap
+from sta_maps.terrain import Frame
+from strata.errors import InputFileError
+
+MAGIC = b"STRATA-STA"
+FORMAT_VERSION = 1
+SUFFIX = ".sta"
+_U64 = struct.Struct("<Q")
+_DIGEST_LEN = 32
+
+# name → (dtype, trailing shape) of every array in the payload.
+_ARRAYS: dict[str, tuple[str, tuple[int, ...]]] = {
+    "cell_geom": ("float64", (6,)),
+    "cell_layer": ("int32", ()),
+    "layer_cell_start": ("int64", ()),
+    "cell_centroid": ("float64", (2,)),
+    "cell_area_m2": ("float64", ()),
+    "portal_cells": ("int64", (2,)),
+    "portal_seg": ("float64", (3,)),
+    "portal_weight_m": ("float64", ()),
+    "link_cells": ("int64", (2,)),
+    "link_overlap_m2": ("float64", ()),
+    "link_overlap_wkb": ("uint8", ()),
+    "link_overlap_off": ("int64", ()),
+    "obstacles_wkb": ("uint8", ()),
+    "obstacles_off": ("int64", ()),
+    "core_wkb": ("uint8", ()),
+    "core_off": ("int64", ()),
+}
+
+
+def _pack_wkb(geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Geometries → (concatenated WKB bytes as uint8, offsets (n+1,))."""
+    if len(geoms) == 0:
+        return np.zeros(0, np.uint8), np.zeros(1, np.int64)
+    blobs = shapely.to_wkb(np.asarray(geoms, dtype=object))
+    lens = np.fromiter((len(b) for b in blobs), np.int64, len(blobs))
+    off = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
+    return np.frombuffer(b"".join(blobs), np.uint8).copy(), off
+
+
+def _unpack_wkb(buf: np.ndarray, off: np.ndarray) -> np.ndarray:
+    raw = buf.tobytes()
+    blobs = np.array([raw[off[i]:off[i + 1]] for i in range(len(off) - 1)], dtype=object)
+    if blobs.size == 0:
+        return np.empty(0, dtype=object)
+    return shapely.from_wkb(blobs)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def to_bytes(m: StaMap) -> bytes:
+    """Serialise a map to the `.sta` byte layout (see the module docstring)."""
+    obst_wkb, obst_off = _pack_wkb(np.array([ly.obstacles for ly in m.layers], dtype=object))
+    core_wkb, core_off = _pack_wkb(np.array([ly.obstacles_core for ly in m.layers],
+                                            dtype=object))
+    link_wkb, link_off = _pack_wkb(m.link_overlap)
+    arrays = {
+        "cell_geom": m.cell_geom, "cell_layer": m.cell_layer,
+        "layer_cell_start": m.layer_cell_start, "cell_centroid": m.cell_centroid,
+        "cell_area_m2": m.cell_area_m2, "portal_cells": m.portal_cells,
+        "portal_seg": m.portal_seg, "portal_weight_m": m.portal_weight_m,
+        "link_cells": m.link_cells, "link_overlap_m2": m.link_overlap_m2,
+        "link_overlap_wkb": link_wkb, "link_overlap_off": link_off,
+        "obstacles_wkb": obst_wkb, "obstacles_off": obst_off,
+        "core_wkb": core_wkb, "core_off": core_off,
+    }
+    arrays = {k: np.ascontiguousarray(np.asarray(v).astype(_ARRAYS[k][0], copy=False))
+              for k, v in arrays.items()}
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    payload = buf.getvalue()
+    header = {
+        "format": "strata-sta",
+        "format_version": FORMAT_VERSION,
+        "frame": m.frame.to_dict(),
+        "domain_m": list(m.domain),
+        "layers": [{"index": ly.index, "z_lo_m": ly.z_lo_m, "z_hi_m": ly.z_hi_m,
+                    "free_area_m2": ly.free_area_m2} for ly in m.layers],
+        "counts": {"cells": m.n_cells, "portals": int(m.portal_cells.shape[0]),
+                   "links": int(m.link_cells.shape[0])},
+        "params": _jsonable(m.params),
+        "provenance": _jsonable(m.provenance),
+        "stats": _jsonable(m.stats),
+        "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in arrays.items()},
+    }
+    hb = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+    body = MAGIC + _U64.pack(len(hb)) + hb + _U64.pack(len(payload)) + payload
+    return body + hashlib.sha256(body).digest()
+
+
+def save(m: StaMap, path: str | os.PathLike[str]) -> Path:
+    """Write `m` to `path` atomically (temp file in the same directory + os.replace)."""
+    p = Path(path)
+    data = to_bytes(m)
+    write_atomic(p, data)
+    return p
+
+
+def write_atomic(p: Path, data: bytes) -> None:
+    """Write bytes to `p` via a temp file in the same directory, fsync and rename."""
+    directory = p.parent
+    if not directory.is_dir():
+        raise InputFileError(f"{p}: directory {directory} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _fail(p: Path, problem: str) -> InputFileError:
+    return InputFileError(f"{p}: {problem}")
+
+
+def read_header(data: bytes, p: Path) -> tuple[dict[str, Any], int, int]:
+    """Validate magic, lengths and version; return (header, payload offset, payload length)."""
+    if len(data) < len(MAGIC) or data[:len(MAGIC)] != MAGIC:
+        raise _fail(p, "not an STA map file (bad magic; expected a .sta written by strata)")
+    pos = len(MAGIC)
+    if len(data) < pos + 8:
+        raise _fail(p, "truncated STA map (header length missing)")
+    (hlen,) = _U64.unpack_from(data, pos)
+    pos += 8
+    if len(data) < pos + hlen + 8:
+        raise _fail(p, "truncated STA map (header cut short)")
+    try:
+        header = json.loads(data[pos:pos + hlen].decode())
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise _fail(p, "corrupt STA map (header is not valid JSON)") from None
+    if not isinstance(header, dict):
+        raise _fail(p, "corrupt STA map (header is not a JSON object)")
+    version = header.get("format_version")
+    if version != FORMAT_VERSION:
+        raise _fail(p, f"unsupported STA format version {version!r} "
+                       f"(this strata reads version {FORMAT_VERSION})")
+    pos += hlen
+    (plen,) = _U64.unpack_from(data, pos)
+    pos += 8
+    if len(data) < pos + plen + _DIGEST_LEN:
+        raise _fail(p, f"truncated STA map ({len(data)} bytes, expected "
+                       f"{pos + plen + _DIGEST_LEN})")
+    if len(data) > pos + plen + _DIGEST_LEN:
+        raise _fail(p, "corrupt STA map (trailing bytes after the digest)")
+    return header, pos, plen
+
+
+def from_bytes(data: bytes, p: Path) -> StaMap:
+    """Parse and verify `.sta` bytes (`p` only names the file in errors)."""
+    header, pos, plen = read_header(data, p)
+    body_end = pos + plen
+    if hashlib.sha256(memoryview(data)[:body_end]).digest() != data[body_end:]:
+        raise _fail(p, "integrity check failed (sha256 mismatch: corrupt or tampered)")
+    try:
+        with np.load(io.BytesIO(data[pos:body_end]), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (ValueError, OSError, zipfile.BadZipFile) as exc:
+        raise _fail(p, f"corrupt STA map payload ({exc})") from None
+    try:
+        for name, (dtype, tail) in _ARRAYS.items():
+            a = arrays[name]
+            if str(a.dtype) != dtype or tuple(a.shape[1:]) != tail:
+                raise _fail(p, f"corrupt STA map (array {name} has dtype {a.dtype}, "
+                               f"shape {a.shape})")
+        frame = Frame.from_dict(header["frame"])
+        layer_meta = header["layers"]
+        obst = _unpack_wkb(arrays["obstacles_wkb"], arrays["obstacles_off"])
+        core = _unpack_wkb(arrays["core_wkb"], arrays["core_off"])
+        links = _unpack_wkb(arrays["link_overlap_wkb"], arrays["link_overlap_off"])
+        layers = tuple(
+            Layer(index=int(d["index"]), z_lo_m=float(d["z_lo_m"]), z_hi_m=float(d["z_hi_m"]),
+                  obstacles=obst[i], obstacles_core=core[i],
+                  free_area_m2=float(d["free_area_m2"]))
+            for i, d in enumerate(layer_meta))
+        n = arrays["cell_geom"].shape[0]
+        starts = arrays["layer_cell_start"]
+        if (starts.shape[0] != len(layers) + 1 or starts[0] != 0 or starts[-1] != n
+                or arrays["cell_layer"].shape[0] != n):
+            raise _fail(p, "corrupt STA map (cell/layer counts disagree)")
+        dom = tuple(float(v) for v in header["domain_m"])
+    except (KeyError, TypeError, ValueError, IndexError, shapely.errors.GEOSException) as exc:
+        raise _fail(p, f"corrupt STA map ({type(exc).__name__}: {exc})") from None
+    return StaMap(
+        frame=frame, domain=dom,  # type: ignore[arg-type]
+        layers=layers, cell_geom=arrays["cell_geom"], cell_layer=arrays["cell_layer"],
+        layer_cell_start=starts, cell_centroid=arrays["cell_centroid"],
+        cell_area_m2=arrays["cell_area_m2"], portal_cells=arrays["portal_cells"],
+        portal_seg=arrays["portal_seg"], portal_weight_m=arrays["portal_weight_m"],
+        link_cells=arrays["link_cells"], link_overlap_m2=arrays["link_overlap_m2"],
+        link_overlap=links, params=header.get("params", {}),
+        provenance=header.get("provenance", {}), stats=header.get("stats", {}),
+    )
+
+
+def load(path: str | os.PathLike[str]) -> StaMap:
+    """Read and verify a `.sta` file; `InputFileError` (one line, names the file) if bad."""
+    p = Path(path)
+    if not p.exists():
+        raise InputFileError(f"{p}: no such file")
+    if p.is_dir():
+        raise InputFileError(f"{p}: is a directory, not an STA map")
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise InputFileError(f"{p}: cannot read ({exc.strerror})") from None
+    return from_bytes(data, p)
+

@@ -1,0 +1,111 @@
+"""Point location in a layer's trapezoidal cells (the STA map's "which cell am I in" query,
+source section IV-1: the decomposition exists to make point location fast in flight).
+
+Index: per layer, the distinct cell abscissae split the plane into slabs; each slab lists
+the cells spanning it sorted bottom to top (cells are disjoint, so this order holds at every
+x in the slab). A batch of queries is answered with one `searchsorted` for the slabs and a
+vectorised binary search over the cells' bottom edges inside each query's slab, followed by
+a test against the found cell's top edge: O(log n) per point, no Python loop per point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class _LayerIndex:
+    xs: np.ndarray          # (S+1,) slab boundaries
+    slab_ptr: np.ndarray    # (S+1,) CSR offsets into `cells`
+    cells: np.ndarray       # global cell indices, per slab bottom → top
+    max_per_slab: int
+
+
+@dataclass(frozen=True)
+class CellLocator:
+    """Slab index over every layer of a map; `locate` answers batches of points."""
+
+    geom: np.ndarray
+    layers: tuple[_LayerIndex, ...]
+
+    @classmethod
+    def build(cls, geom: np.ndarray, layer_cell_start: np.ndarray) -> CellLocator:
+        idx = []
+        for k in range(len(layer_cell_start) - 1):
+            lo, hi = int(layer_cell_start[k]), int(layer_cell_start[k + 1])
+            g = geom[lo:hi]
+            if g.shape[0] == 0:
+                idx.append(_LayerIndex(np.zeros(1), np.zeros(1, np.int64),
+                                       np.zeros(0, np.int64), 0))
+                continue
+            xs = np.unique(np.concatenate([g[:, 0], g[:, 1]]))
+            s0 = np.searchsorted(xs, g[:, 0])
+            s1 = np.searchsorted(xs, g[:, 1])
+            cnt = s1 - s0
+            cell = np.repeat(np.arange(g.shape[0]), cnt)
+            first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+            slab = s0[cell] + (np.arange(int(cnt.sum())) - first)
+            xm = 0.5 * (xs[slab] + xs[slab + 1])
+            gc = g[cell]
+            yb = gc[:, 2] + (gc[:, 4] - gc[:, 2]) * (xm - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
+            order = np.lexsort((yb, slab))
+            per = np.bincount(slab, minlength=xs.size - 1)
+            ptr = np.concatenate([[0], np.cumsum(per)]).astype(np.int64)
+            idx.append(_LayerIndex(xs, ptr, (cell[order] + lo).astype(np.int64),
+                                   int(per.max()) if per.size else 0))
+        return cls(np.asarray(geom, float), tuple(idx))
+
+    def locate(self, xy: np.ndarray, layer: int) -> np.ndarray:
+        """Global index of the cell of `layer` containing each point of `xy` (N, 2), or -1.
+
+        Points on a shared side belong to one of the cells sharing it; boundaries count as
+        inside (closed cells).
+        """
+        pts = np.asarray(xy, dtype=float)
+        if pts.ndim == 1:
+            pts = pts.reshape(1, 2)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"xy must have shape (N, 2), got {pts.shape}")
+        if not 0 <= layer < len(self.layers):
+            raise ValueError(f"layer {layer} does not exist (map has {len(self.layers)})")
+        li = self.layers[layer]
+        n = pts.shape[0]
+        out = np.full(n, -1, np.int64)
+        if li.cells.size == 0 or n == 0:
+            return out
+        x, y = pts[:, 0], pts[:, 1]
+        xs = li.xs
+        s = np.searchsorted(xs, x, side="right") - 1
+        s = np.where(x == xs[-1], xs.size - 2, s)  # the last boundary belongs to the last slab
+        inside = (s >= 0) & (s < xs.size - 1) & np.isfinite(y)
+        q = np.flatnonzero(inside)
+        s = s[q]
+        xq, yq = x[q], y[q]
+        lo = li.slab_ptr[s].copy()
+        hi = li.slab_ptr[s + 1].copy()
+        g = self.geom
+        # Binary search: last cell in the slab whose bottom edge at xq is ≤ yq.
+        while True:
+            act = lo < hi
+            if not act.any():
+                break
+            mid = (lo + hi) // 2
+            c = li.cells[np.minimum(mid, li.cells.size - 1)]
+            gc = g[c]
+            yb = gc[:, 2] + (gc[:, 4] - gc[:, 2]) * (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
+            below = act & (yb <= yq)
+            lo = np.where(below, mid + 1, lo)
+            hi = np.where(act & ~below, mid, hi)
+        cand = lo - 1
+        ok = cand >= li.slab_ptr[s]
+        c = li.cells[np.where(ok, cand, 0)]
+        gc = g[c]
+        t = (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
+        yt = gc[:, 3] + (gc[:, 5] - gc[:, 3]) * t
+        tol = 1e-9 * (1.0 + np.abs(yq))
+        ok &= yq <= yt + tol
+        out[q[ok]] = c[ok]
+        return out
+

@@ -33,6 +33,7 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 _EPS = 1e-6  # normalised tolerance of the closed form (same role as OMPL's DUBINS_EPS)
 _ZERO = -1e-7
+_COINCIDENT = 1e-12  # start and goal circles of LSL/RSR are one circle below this (× (1+d))
 _BATCH_CHUNK = 32768  # pose pairs per vectorised chunk: keeps the temporaries in cache
 
 
@@ -285,13 +286,22 @@ def _words_normalised(d: float, alpha: float,
     if d < _EPS and abs(alpha - beta) < _EPS:
         return [(Word.LSL, 0.0, d, 0.0)]
     tmp = 2.0 + d * d - 2.0 * (cab - d * (sa - sb))
+    tiny = _COINCIDENT * (1.0 + d)
     if tmp >= _ZERO:
-        th = math.atan2(cb - ca, d + sa - sb)
-        out.append((Word.LSL, _mod2pi(th - alpha), math.sqrt(max(tmp, 0.0)), _mod2pi(beta - th)))
+        if math.hypot(cb - ca, d + sa - sb) < tiny:  # one circle: the line has no direction
+            out.append((Word.LSL, _mod2pi(beta - alpha), 0.0, 0.0))
+        else:
+            th = math.atan2(cb - ca, d + sa - sb)
+            out.append((Word.LSL, _mod2pi(th - alpha), math.sqrt(max(tmp, 0.0)),
+                        _mod2pi(beta - th)))
     tmp = 2.0 + d * d - 2.0 * (cab - d * (sb - sa))
     if tmp >= _ZERO:
-        th = math.atan2(ca - cb, d - sa + sb)
-        out.append((Word.RSR, _mod2pi(alpha - th), math.sqrt(max(tmp, 0.0)), _mod2pi(th - beta)))
+        if math.hypot(ca - cb, d - sa + sb) < tiny:
+            out.append((Word.RSR, _mod2pi(alpha - beta), 0.0, 0.0))
+        else:
+            th = math.atan2(ca - cb, d - sa + sb)
+            out.append((Word.RSR, _mod2pi(alpha - th), math.sqrt(max(tmp, 0.0)),
+                        _mod2pi(th - beta)))
     tmp = -2.0 + d * d + 2.0 * (cab + d * (sa + sb))
     if tmp >= _ZERO:
         p = math.sqrt(max(tmp, 0.0))
@@ -442,6 +452,17 @@ def _all_words_chunk(start: np.ndarray, goal: np.ndarray,
         tpq[5, ok, 0] = t
         tpq[5, ok, 1] = p
         tpq[5, ok, 2] = _mod2pi_np(beta[ok] - alpha[ok] - t + p)
+    # LSL/RSR on one circle (the goal lies on the start's turning circle): the closed form's
+    # atan2 of two rounding residues would pick an arbitrary line direction.
+    tiny = _COINCIDENT * (1.0 + d)
+    one = np.hypot(cbmca, d + smsb) < tiny
+    if np.any(one):
+        tpq[0, one] = np.column_stack([_mod2pi_np(beta[one] - alpha[one]),
+                                       np.zeros(int(one.sum())), np.zeros(int(one.sum()))])
+    one = np.hypot(cbmca, d - smsb) < tiny
+    if np.any(one):
+        tpq[1, one] = np.column_stack([_mod2pi_np(alpha[one] - beta[one]),
+                                       np.zeros(int(one.sum())), np.zeros(int(one.sum()))])
     same = (d < _EPS) & (np.abs(alpha - beta) < _EPS)
     if np.any(same):
         tpq[:, same, :] = np.inf

@@ -1,0 +1,684 @@
+"""The SITL autopilot's MAVLink side: an ArduPlane-like endpoint over pymavlink.
+
+Talks only to an `sitl.core.AutopilotCore` and its mission store (`sitl.mission_store.Store`),
+and runs the ArduPilot mission protocol state machine (`sitl.mission_protocol`). It sends
+HEARTBEAT (MAV_TYPE_FIXED_WING, MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode = ArduPlane mode,
+armed flag), SYS_STATUS, GLOBAL_POSITION_INT, ATTITUDE, VFR_HUD, HOME_POSITION,
+MISSION_CURRENT at configurable rates (SET_MESSAGE_INTERVAL), answers REQUEST_MESSAGE
+(AUTOPILOT_VERSION with MISSION_INT and MAVLINK2 capabilities, HOME_POSITION, ...),
+COMMAND_LONG / COMMAND_INT with COMMAND_ACK, MISSION_SET_CURRENT, SET_MODE, a minimal PARAM
+protocol, and MISSION_ITEM_REACHED when the guidance reaches an item. With a signing key
+(MAVLink 2 signing via pymavlink's `setup_signing`) unsigned and badly signed packets are
+dropped: no `allow_unsigned_callback`, since pymavlink also consults it for badly signed
+packets. Every message in and out goes to a tlog. Contacts from the simulated sensors go out
+as OBSTACLE_DISTANCE_3D and ADSB_VEHICLE (`send_contacts`).
+
+Not thread-safe: `poll(now_s)` is called from the simulation loop, once per step.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import struct
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from sitl.contacts import AdsbContact, ObstacleContact
+from sitl.core import AutopilotCore, MissionItem, PlaneMode
+from sitl.mission_protocol import (
+    AckIn,
+    Action,
+    ClearAllIn,
+    CountIn,
+    Event,
+    ItemIn,
+    MissionProtocol,
+    Peer,
+    ProtocolStatistics,
+    RequestIn,
+    RequestListIn,
+    SendAck,
+    SendCount,
+    SendItem,
+    SendRequest,
+    WritePartialListIn,
+)
+from sitl.mission_store import Store
+
+# MAVLink numbers used here (kept local so this module does not depend on a dialect import)
+MAV_TYPE_FIXED_WING = 1
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_STATE_STANDBY = 3
+MAV_STATE_ACTIVE = 4
+MAV_PARAM_TYPE_REAL32 = 9
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_DO_REPOSITION_FLAGS_CHANGE_MODE = 1
+MISSION_STATE_NO_MISSION = 1
+MISSION_STATE_NOT_STARTED = 2
+MISSION_STATE_ACTIVE = 3
+MISSION_STATE_PAUSED = 4
+MISSION_STATE_COMPLETE = 5
+ADSB_FLAGS_VALID = 1 | 2 | 4 | 8 | 16  # coords, altitude, heading, velocity, callsign
+ADSB_ALTITUDE_TYPE_GEOMETRIC = 1
+
+CAP_MISSION_FLOAT = 1
+CAP_PARAM_FLOAT = 2
+CAP_MISSION_INT = 4
+CAP_COMMAND_INT = 8
+CAP_MAVLINK2 = 8192
+CAPABILITIES = CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT \
+    | CAP_MAVLINK2
+FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # "4.5.0 official"
+
+
+class Msg(enum.IntEnum):
+    """MAVLink message ids the server can stream or send on request."""
+
+    HEARTBEAT = 0
+    SYS_STATUS = 1
+    SYSTEM_TIME = 2
+    ATTITUDE = 30
+    GLOBAL_POSITION_INT = 33
+    MISSION_CURRENT = 42
+    VFR_HUD = 74
+    AUTOPILOT_VERSION = 148
+    HOME_POSITION = 242
+    EXTENDED_SYS_STATE = 245
+
+
+class Cmd(enum.IntEnum):
+    """MAV_CMD values the server handles."""
+
+    NAV_LOITER_UNLIM = 17
+    NAV_RETURN_TO_LAUNCH = 20
+    DO_SET_MODE = 176
+    DO_REPOSITION = 192
+    DO_SET_MISSION_CURRENT = 224
+    GET_MESSAGE_INTERVAL = 510
+    SET_MESSAGE_INTERVAL = 511
+    REQUEST_MESSAGE = 512
+    REQUEST_AUTOPILOT_CAPABILITIES = 520
+    MISSION_START = 300
+    COMPONENT_ARM_DISARM = 400
+
+
+class CmdResult(enum.IntEnum):
+    """MAV_RESULT."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+DEFAULT_STREAM_RATES_HZ: Mapping[Msg, float] = {
+    Msg.HEARTBEAT: 1.0, Msg.SYS_STATUS: 1.0, Msg.GLOBAL_POSITION_INT: 10.0,
+    Msg.ATTITUDE: 10.0, Msg.VFR_HUD: 4.0, Msg.MISSION_CURRENT: 1.0, Msg.HOME_POSITION: 0.2,
+}
+MAX_MESSAGES_PER_POLL = 500
+
+
+@runtime_checkable
+class ParameterSink(Protocol):
+    """Optional part of an AutopilotCore: parameters the PARAM protocol reads and sets."""
+
+    def parameter_values(self) -> Mapping[str, float]: ...
+
+    def set_parameter(self, name: str, value: float) -> bool: ...
+
+
+@dataclass(frozen=True)
+class Command:
+    """COMMAND_LONG or COMMAND_INT, normalised; `x`,`y` are degE7 ints for COMMAND_INT and
+    float degrees (param5/param6) for COMMAND_LONG."""
+
+    command: int
+    params: tuple[float, float, float, float]
+    x: float
+    y: float
+    z: float
+    frame: int
+    is_int: bool
+    sender: Peer
+
+
+@dataclass(frozen=True)
+class ServerStatistics:
+    """Counters since start (an immutable record)."""
+
+    messages_in: int
+    messages_out: int
+    bad_data: int
+    signature_rejected: int
+    commands_acked: int
+    peers: tuple[Peer, ...]
+    mission: ProtocolStatistics
+
+
+def _deg_e7(value_deg: float) -> int:
+    return round(value_deg * 1e7)
+
+
+def _float_or_nan(value: float) -> float:
+    return float(value) if value is not None else math.nan
+
+
+class MavlinkServer:
+    """ArduPlane-like MAVLink endpoint for one `AutopilotCore`.
+
+    `connection` is a pymavlink connection string (`udpin:127.0.0.1:14550`,
+    `udpout:127.0.0.1:14550`, `tcp:...`, a serial device). `clock()` returns seconds and
+    times the mission protocol; `poll(now_s)` streams telemetry due at `now_s`.
+    """
+
+    def __init__(self, core: AutopilotCore, connection: str, *, clock: Callable[[], float],
+                 signing_key: bytes | None = None, system_id: int = 1, component_id: int = 1,
+                 tlog_path: str | os.PathLike[str] | None = None,
+                 stream_rates_hz: Mapping[int, float] | None = None) -> None:
+        if not 1 <= system_id <= 255 or not 1 <= component_id <= 255:
+            raise ValueError(f"system_id/component_id must be in 1..255, got "
+                             f"{system_id}/{component_id}")
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
+        store = core.mission
+        for name in ("truncate", "replace", "append", "clear", "count", "capacity_items"):
+            if not hasattr(store, name):
+                raise TypeError(f"core.mission must be a sitl.mission_store.Store (no {name!r})")
+        os.environ.setdefault("MAVLINK20", "1")  # pymavlink picks the v2 dialect from this
+        from pymavlink import mavutil
+
+        self._core = core
+        self._store: Store = store  # type: ignore[assignment]
+        self._clock = clock
+        self._sysid = system_id
+        self._compid = component_id
+        self._conn: Any = mavutil.mavlink_connection(
+            connection, source_system=system_id, source_component=component_id,
+            dialect="ardupilotmega", autoreconnect=True)
+        self._mav: Any = self._conn.mav
+        if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
+            self._conn.close()
+            raise RuntimeError("pymavlink loaded the MAVLink 1 dialect; set MAVLINK20=1 before "
+                               "pymavlink is first imported")
+        if signing_key is not None:
+            self._conn.setup_signing(signing_key, sign_outgoing=True,
+                                     allow_unsigned_callback=None)
+        self._signing = signing_key is not None
+        self._protocol = MissionProtocol(
+            self._store, self._send_action, clock,
+            mission_running=lambda: self._core.mode is PlaneMode.AUTO)
+        rates = dict(DEFAULT_STREAM_RATES_HZ)
+        if stream_rates_hz is not None:
+            rates.update({Msg(k): float(v) for k, v in stream_rates_hz.items()})
+        self._default_interval_s = {m: (1.0 / r if r > 0 else 0.0) for m, r in rates.items()}
+        self._interval_s: dict[Msg, float] = dict(self._default_interval_s)
+        self._due_s: dict[Msg, float] = {}
+        self._own_params: dict[str, float] = {}
+        self._reached_cursor = self._store.reached_count
+        self._last_current = self._store.current
+        self._peers: dict[Peer, float] = {}
+        self._n_in = 0
+        self._n_out = 0
+        self._n_bad = 0
+        self._n_acked = 0
+        self._tlog_final: Path | None = None
+        self._tlog: Any = None
+        if tlog_path is not None:
+            final = Path(tlog_path)
+            fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part",
+                                       dir=final.parent if str(final.parent) else ".")
+            self._tlog = os.fdopen(fd, "wb")
+            self._tlog_tmp = Path(tmp)
+            self._tlog_final = final
+        self._closed = False
+
+    # -- public --------------------------------------------------------------------------
+    @property
+    def protocol(self) -> MissionProtocol:
+        return self._protocol
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The socket's bound (host, port) for UDP/TCP connections (port 0 gets a free one)."""
+        port = getattr(self._conn, "port", None)
+        try:
+            host, p = port.getsockname()[:2]  # type: ignore[union-attr]
+        except (AttributeError, OSError):
+            return None
+        return str(host), int(p)
+
+    def statistics(self) -> ServerStatistics:
+        signing = getattr(self._mav, "signing", None)
+        rejected = 0
+        if self._signing and signing is not None:
+            rejected = int(signing.reject_count) + int(signing.badsig_count) \
+                + int(signing.unsigned_count)
+        return ServerStatistics(self._n_in, self._n_out, self._n_bad, rejected, self._n_acked,
+                                tuple(self._peers), self._protocol.statistics())
+
+    def poll(self, now_s: float) -> None:
+        """Read every waiting message, run the mission timers, send telemetry due now."""
+        if self._closed:
+            raise RuntimeError("MavlinkServer is closed")
+        for _ in range(MAX_MESSAGES_PER_POLL):
+            msg = self._conn.recv_match(blocking=False)
+            if msg is None:
+                break
+            self._receive(msg, now_s)
+        self._protocol.update()
+        self._report_mission_progress()
+        self._stream(now_s)
+
+    def send_contacts(self, records: Iterable[ObstacleContact | AdsbContact]) -> int:
+        """Encode sensed contacts as OBSTACLE_DISTANCE_3D / ADSB_VEHICLE; returns how many."""
+        sent = 0
+        for rec in records:
+            if isinstance(rec, ObstacleContact):
+                self._out(self._mav.obstacle_distance_3d_encode(
+                    rec.time_boot_ms & 0xFFFFFFFF, int(rec.sensor_type), int(rec.frame),
+                    rec.obstacle_id, rec.x_m, rec.y_m, rec.z_m, rec.min_distance_m,
+                    rec.max_distance_m))
+            elif isinstance(rec, AdsbContact):
+                self._out(self._mav.adsb_vehicle_encode(
+                    rec.icao_address, _deg_e7(rec.lat_deg), _deg_e7(rec.lon_deg),
+                    ADSB_ALTITUDE_TYPE_GEOMETRIC, round(rec.alt_amsl_m * 1000),
+                    round((rec.heading_deg % 360.0) * 100) % 36000,
+                    max(0, min(65535, round(rec.horizontal_speed_mps * 100))),
+                    max(-32768, min(32767, round(rec.vertical_speed_up_mps * 100))),
+                    rec.callsign.encode("ascii"), int(rec.emitter),
+                    max(0, min(255, rec.time_since_last_contact_s)), ADSB_FLAGS_VALID,
+                    rec.squawk & 0xFFFF))
+            else:
+                raise TypeError(f"not a contact record: {rec!r}")
+            sent += 1
+        return sent
+
+    def close(self) -> None:
+        """Close the socket and finish the tlog (renamed into place). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._conn.close()
+        finally:
+            if self._tlog is not None:
+                self._tlog.close()
+                os.replace(self._tlog_tmp, self._tlog_final)  # type: ignore[arg-type]
+
+    def __enter__(self) -> MavlinkServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- sending ----------------------------------------------------------------------------
+    def _out(self, msg: Any) -> None:
+        self._mav.send(msg)
+        self._n_out += 1
+        self._log(msg)
+
+    def _log(self, msg: Any) -> None:
+        if self._tlog is not None:
+            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
+
+    def _send_action(self, action: Action) -> None:
+        t = action.target
+        mav = self._mav
+        if isinstance(action, SendRequest):
+            self._out(mav.mission_request_int_encode(t.system_id, t.component_id, action.seq,
+                                                     action.mission_type))
+        elif isinstance(action, SendAck):
+            self._out(mav.mission_ack_encode(t.system_id, t.component_id, int(action.result),
+                                             action.mission_type))
+        elif isinstance(action, SendCount):
+            self._out(mav.mission_count_encode(t.system_id, t.component_id, action.count,
+                                               action.mission_type))
+        elif isinstance(action, SendItem):
+            it = action.item
+            if action.legacy:
+                self._out(mav.mission_item_encode(
+                    t.system_id, t.component_id, it.seq, it.frame, it.command, it.current,
+                    it.autocontinue, it.param1, it.param2, it.param3, it.param4,
+                    it.x / 1e7, it.y / 1e7, it.z, it.mission_type))
+            else:
+                self._out(mav.mission_item_int_encode(
+                    t.system_id, t.component_id, it.seq, it.frame, it.command, it.current,
+                    it.autocontinue, it.param1, it.param2, it.param3, it.param4,
+                    it.x, it.y, it.z, it.mission_type))
+
+    def _encode(self, msg_id: Msg) -> Any | None:
+        """Build one telemetry message from the core's state (None if unknown)."""
+        mav = self._mav
+        core = self._core
+        if msg_id is Msg.HEARTBEAT:
+            mode = core.mode
+            base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+            if mode in (PlaneMode.AUTO, PlaneMode.RTL, PlaneMode.LOITER, PlaneMode.GUIDED):
+                base |= MAV_MODE_FLAG_GUIDED_ENABLED
+            if mode is PlaneMode.AUTO:
+                base |= MAV_MODE_FLAG_AUTO_ENABLED
+            if core.armed:
+                base |= MAV_MODE_FLAG_SAFETY_ARMED
+            return mav.heartbeat_encode(MAV_TYPE_FIXED_WING, MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                        int(mode),
+                                        MAV_STATE_ACTIVE if core.armed else MAV_STATE_STANDBY)
+        if msg_id is Msg.HOME_POSITION:
+            h = core.home
+            return mav.home_position_encode(_deg_e7(h.lat_deg), _deg_e7(h.lon_deg),
+                                            round(h.alt_amsl_m * 1000), 0.0, 0.0, 0.0,
+                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+        if msg_id is Msg.AUTOPILOT_VERSION:
+            return mav.autopilot_version_encode(
+                CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                0x5354524154410000 | self._sysid)
+        if msg_id is Msg.MISSION_CURRENT:
+            return self._mission_current()
+        if msg_id is Msg.EXTENDED_SYS_STATE:
+            return mav.extended_sys_state_encode(0, 0)
+        s = core.snapshot()
+        if msg_id is Msg.SYS_STATUS:
+            sensors = 0x0020_FC2F  # gyro, accel, mag, baro, gps, diff-pressure, rate/attitude
+            return mav.sys_status_encode(sensors, sensors, sensors, 100, 12_600, -1, 100,
+                                         0, 0, 0, 0, 0, 0)
+        if msg_id is Msg.SYSTEM_TIME:
+            return mav.system_time_encode(int(time.time() * 1e6), s.time_boot_ms & 0xFFFFFFFF)
+        if msg_id is Msg.GLOBAL_POSITION_INT:
+            return mav.global_position_int_encode(
+                s.time_boot_ms & 0xFFFFFFFF, _deg_e7(s.lat_deg), _deg_e7(s.lon_deg),
+                round(s.alt_amsl_m * 1000), round(s.alt_rel_home_m * 1000),
+                round(s.vn_mps * 100), round(s.ve_mps * 100), round(s.vd_mps * 100),
+                round((s.heading_deg % 360.0) * 100) % 36000)
+        if msg_id is Msg.ATTITUDE:
+            return mav.attitude_encode(s.time_boot_ms & 0xFFFFFFFF, s.roll_rad, s.pitch_rad,
+                                       s.yaw_rad, s.rollspeed_radps, s.pitchspeed_radps,
+                                       s.yawspeed_radps)
+        if msg_id is Msg.VFR_HUD:
+            return mav.vfr_hud_encode(s.airspeed_mps, s.groundspeed_mps,
+                                      round(s.heading_deg) % 360,
+                                      max(0, min(100, round(s.throttle_pct))), s.alt_amsl_m,
+                                      s.climb_mps)
+        return None  # pragma: no cover - Msg is closed
+
+    def _mission_current(self) -> Any:
+        st = self._store
+        total = st.count - 1  # ArduPilot excludes home from the total
+        if total <= 0:
+            state = MISSION_STATE_NO_MISSION
+        elif st.complete:
+            state = MISSION_STATE_COMPLETE
+        elif self._core.mode is PlaneMode.AUTO:
+            state = MISSION_STATE_ACTIVE
+        elif st.active_item is None:
+            state = MISSION_STATE_NOT_STARTED
+        else:
+            state = MISSION_STATE_PAUSED
+        return self._mav.mission_current_encode(st.current, max(total, 0), state,
+                                                int(self._core.mode is PlaneMode.AUTO))
+
+    def _stream(self, now_s: float) -> None:
+        for msg_id, interval in self._interval_s.items():
+            if interval <= 0:
+                continue
+            due = self._due_s.get(msg_id)
+            if due is None or now_s >= due:
+                msg = self._encode(msg_id)
+                if msg is not None:
+                    self._out(msg)
+                # keep the schedule (no drift); skip ahead if we fell more than a period behind
+                nxt = (due if due is not None else now_s) + interval
+                self._due_s[msg_id] = nxt if nxt > now_s else now_s + interval
+
+    def _report_mission_progress(self) -> None:
+        st = self._store
+        for seq in st.reached_since(self._reached_cursor):
+            self._out(self._mav.mission_item_reached_encode(seq))
+        self._reached_cursor = st.reached_count
+        if st.current != self._last_current:
+            self._last_current = st.current
+            self._out(self._mission_current())
+
+    # -- receiving --------------------------------------------------------------------------
+    def _receive(self, msg: Any, now_s: float) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self._n_bad += 1
+            return
+        self._n_in += 1
+        self._log(msg)
+        sender = Peer(msg.get_srcSystem(), msg.get_srcComponent())
+        if sender == Peer(self._sysid, self._compid):
+            return
+        if kind == "HEARTBEAT":
+            self._peers[sender] = now_s
+            return
+        if not self._for_us(msg):
+            return
+        event = _mission_event(kind, msg)
+        if event is not None:
+            self._protocol.handle(event, sender)
+            return
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(_command_from(kind, msg, sender))
+        elif kind == "SET_MODE":
+            if msg.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._set_mode(int(msg.custom_mode))
+        elif kind == "MISSION_SET_CURRENT":
+            if self._store.set_current(int(msg.seq)):
+                self._report_mission_progress()
+        elif kind == "PARAM_REQUEST_LIST":
+            self._send_all_params()
+        elif kind == "PARAM_REQUEST_READ":
+            self._param_read(msg)
+        elif kind == "PARAM_SET":
+            self._param_set(msg)
+
+    def _for_us(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, self._sysid) and tc in (0, self._compid)
+
+    # -- commands ---------------------------------------------------------------------------
+    def _command(self, cmd: Command) -> None:
+        result = self._run_command(cmd)
+        self._n_acked += 1
+        self._out(self._mav.command_ack_encode(cmd.command, int(result), 0, 0,
+                                               cmd.sender.system_id, cmd.sender.component_id))
+
+    def _run_command(self, cmd: Command) -> CmdResult:
+        p1, p2, _p3, _p4 = cmd.params
+        c = cmd.command
+        if c == Cmd.DO_SET_MODE:
+            if not int(p1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return CmdResult.UNSUPPORTED
+            return CmdResult.ACCEPTED if self._set_mode(int(p2)) else CmdResult.FAILED
+        if c == Cmd.DO_SET_MISSION_CURRENT:
+            if not math.isfinite(p1) or not self._store.set_current(int(p1)):
+                return CmdResult.FAILED
+            self._report_mission_progress()
+            return CmdResult.ACCEPTED
+        if c == Cmd.MISSION_START:
+            if math.isfinite(p1) and int(p1) > 0 and not self._store.set_current(int(p1)):
+                return CmdResult.FAILED
+            return CmdResult.ACCEPTED if self._set_mode(PlaneMode.AUTO) else CmdResult.FAILED
+        if c == Cmd.NAV_RETURN_TO_LAUNCH:
+            return CmdResult.ACCEPTED if self._set_mode(PlaneMode.RTL) else CmdResult.FAILED
+        if c == Cmd.NAV_LOITER_UNLIM:
+            return CmdResult.ACCEPTED if self._set_mode(PlaneMode.LOITER) else CmdResult.FAILED
+        if c == Cmd.DO_REPOSITION:
+            return self._reposition(cmd)
+        if c == Cmd.COMPONENT_ARM_DISARM:
+            if p1 not in (0.0, 1.0):
+                return CmdResult.DENIED
+            return CmdResult.ACCEPTED if self._core.set_armed(p1 == 1.0) else CmdResult.FAILED
+        if c in (Cmd.REQUEST_MESSAGE, Cmd.REQUEST_AUTOPILOT_CAPABILITIES):
+            wanted = int(p1) if c == Cmd.REQUEST_MESSAGE else int(Msg.AUTOPILOT_VERSION)
+            return self._send_requested(wanted)
+        if c == Cmd.SET_MESSAGE_INTERVAL:
+            return self._set_interval(int(p1), p2)
+        if c == Cmd.GET_MESSAGE_INTERVAL:
+            try:
+                msg_id = Msg(int(p1))
+            except ValueError:
+                return CmdResult.UNSUPPORTED
+            interval = self._interval_s.get(msg_id, 0.0)
+            self._out(self._mav.message_interval_encode(
+                int(msg_id), round(interval * 1e6) if interval > 0 else -1))
+            return CmdResult.ACCEPTED
+        return CmdResult.UNSUPPORTED
+
+    def _set_mode(self, custom_mode: int) -> bool:
+        try:
+            mode = PlaneMode(custom_mode)
+        except ValueError:
+            return False
+        return self._core.set_mode(mode)
+
+    def _reposition(self, cmd: Command) -> CmdResult:
+        flags = int(cmd.params[1]) if math.isfinite(cmd.params[1]) else 0
+        if not flags & MAV_DO_REPOSITION_FLAGS_CHANGE_MODE and self._core.mode is not \
+                PlaneMode.GUIDED:
+            return CmdResult.FAILED  # ArduPlane needs the change-mode flag or GUIDED already
+        if cmd.is_int:
+            lat, lon = cmd.x / 1e7, cmd.y / 1e7
+            frame = cmd.frame
+        else:  # ArduPilot converts COMMAND_LONG locations with a relative-altitude frame
+            lat, lon = cmd.x, cmd.y
+            frame = MAV_FRAME_GLOBAL_RELATIVE_ALT
+        if frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):
+            alt_amsl = cmd.z
+        elif frame in (MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt_amsl = cmd.z + self._core.home.alt_amsl_m
+        else:
+            return CmdResult.DENIED
+        if not all(math.isfinite(v) for v in (lat, lon, alt_amsl)):
+            return CmdResult.DENIED
+        return CmdResult.ACCEPTED if self._core.reposition(lat, lon, alt_amsl) \
+            else CmdResult.FAILED
+
+    def _send_requested(self, wanted: int) -> CmdResult:
+        try:
+            msg_id = Msg(wanted)
+        except ValueError:
+            return CmdResult.UNSUPPORTED
+        msg = self._encode(msg_id)
+        if msg is None:
+            return CmdResult.UNSUPPORTED
+        self._out(msg)
+        return CmdResult.ACCEPTED
+
+    def _set_interval(self, wanted: int, interval_us: float) -> CmdResult:
+        try:
+            msg_id = Msg(wanted)
+        except ValueError:
+            return CmdResult.UNSUPPORTED
+        if not math.isfinite(interval_us):
+            return CmdResult.DENIED
+        if interval_us < 0:
+            self._interval_s[msg_id] = 0.0
+        elif interval_us == 0:
+            self._interval_s[msg_id] = self._default_interval_s.get(msg_id, 0.0)
+        else:
+            self._interval_s[msg_id] = interval_us / 1e6
+        self._due_s.pop(msg_id, None)
+        return CmdResult.ACCEPTED
+
+    # -- parameters -------------------------------------------------------------------------
+    def _params(self) -> dict[str, float]:
+        values: dict[str, float] = {"SYSID_THISMAV": float(self._sysid)}
+        if isinstance(self._core, ParameterSink):
+            values.update(self._core.parameter_values())
+        values.update(self._own_params)
+        return dict(sorted(values.items()))
+
+    def _send_param(self, name: str, params: dict[str, float]) -> None:
+        index = list(params).index(name)
+        self._out(self._mav.param_value_encode(name.encode("ascii"), params[name],
+                                               MAV_PARAM_TYPE_REAL32, len(params), index))
+
+    def _send_all_params(self) -> None:
+        params = self._params()
+        for name in params:
+            self._send_param(name, params)
+
+    def _param_read(self, msg: Any) -> None:
+        params = self._params()
+        if msg.param_index >= 0:
+            if msg.param_index < len(params):
+                self._send_param(list(params)[msg.param_index], params)
+            return
+        name = _param_name(msg.param_id)
+        if name in params:
+            self._send_param(name, params)
+
+    def _param_set(self, msg: Any) -> None:
+        name = _param_name(msg.param_id)
+        params = self._params()
+        if name not in params or name == "SYSID_THISMAV":
+            return  # unknown or read-only: ArduPilot stays silent
+        if isinstance(self._core, ParameterSink):
+            self._core.set_parameter(name, float(msg.param_value))
+        self._send_param(name, self._params())
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def _mission_event(kind: str, msg: Any) -> Event | None:
+    """Turn a pymavlink mission message into a mission protocol event (None if not one)."""
+    mission_type = int(getattr(msg, "mission_type", 0) or 0)
+    if kind == "MISSION_COUNT":
+        return CountIn(int(msg.count), mission_type)
+    if kind == "MISSION_ITEM_INT":
+        return ItemIn(MissionItem(
+            int(msg.seq), int(msg.frame), int(msg.command), int(msg.current),
+            int(msg.autocontinue), _float_or_nan(msg.param1), _float_or_nan(msg.param2),
+            _float_or_nan(msg.param3), _float_or_nan(msg.param4), int(msg.x), int(msg.y),
+            float(msg.z), mission_type))
+    if kind == "MISSION_ITEM":  # legacy float lat/lon; ArduPilot converts and warns
+        x, y = float(msg.x), float(msg.y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            x = y = 1e9  # rejected by validation as an invalid lat/lon
+        return ItemIn(MissionItem(
+            int(msg.seq), int(msg.frame), int(msg.command), int(msg.current),
+            int(msg.autocontinue), float(msg.param1), float(msg.param2), float(msg.param3),
+            float(msg.param4), round(x * 1e7), round(y * 1e7), float(msg.z), mission_type))
+    if kind == "MISSION_REQUEST_LIST":
+        return RequestListIn(mission_type)
+    if kind == "MISSION_REQUEST_INT":
+        return RequestIn(int(msg.seq), mission_type, legacy=False)
+    if kind == "MISSION_REQUEST":
+        return RequestIn(int(msg.seq), mission_type, legacy=True)
+    if kind == "MISSION_WRITE_PARTIAL_LIST":
+        return WritePartialListIn(int(msg.start_index), int(msg.end_index), mission_type)
+    if kind == "MISSION_CLEAR_ALL":
+        return ClearAllIn(mission_type)
+    if kind == "MISSION_ACK":
+        return AckIn(int(msg.type), mission_type)
+    return None
+
+
+def _command_from(kind: str, msg: Any, sender: Peer) -> Command:
+    params = (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4))
+    if kind == "COMMAND_INT":
+        return Command(int(msg.command), params, float(msg.x), float(msg.y), float(msg.z),
+                       int(msg.frame), True, sender)
+    return Command(int(msg.command), params, float(msg.param5), float(msg.param6),
+                   float(msg.param7), MAV_FRAME_GLOBAL_RELATIVE_ALT, False, sender)

@@ -1,0 +1,670 @@
+"""The DDRRT planner: PDR → SDR → STA reroute → other layer → no solution (source V-2,
+VI-1 B1–B6, Appendix A), for a holonomic sphere or a fixed-wing aircraft.
+
+One `DDRRT.solve(problem, stop)` call grows a forest from the aircraft's state toward the
+waypoints of the active cell route and returns a `PlanResult`:
+
+- PDR (B1, B2, `pdr`): each seed is the active waypoint with probability = bias (starts at
+  100 %), else a random point of the route's current window (C_safe and the next cell) — or of
+  the whole domain when there is no map (`RandomRegion.DOMAIN`, the source's PDR-only runs).
+  A collision lowers the bias 10 %, a free extension raises it 10 %. When a goal-directed
+  extension collides, the waypoint itself is tested (one point query); an obstructed waypoint
+  corrupts its sequence: only the goal is kept (Figure 43).
+- SDR (B3, `sdr`): at ≤ 50 % the planner grows inside the window [C_safe, next cell] as
+  Appendix A schedules it (new trees rooted in the next cell when a connection into it
+  succeeds; nearest-neighbour search in the active tree only). Its seed budget is B4's area
+  share (`budget`). Breaching into the next cell hands back to PDR at 100 %; spending the
+  budget is SDR failure (B5).
+- Reroute (B6): the failed transition (C_current → C_next) is excluded and the router is asked
+  for the shortest alternative from C_current to the goal's cell; PDR follows its waypoints.
+  With none left on the layer, other layers are tried through the map's links with a flyable
+  climb/descent (Figure 55); else `NO_SOLUTION`, so the daemon can fall back (loiter in C_safe,
+  climb, RTL).
+
+Extension (`steering`): bounded by V·Δt or free (Figure 34); fixed-wing arcs with curvature
+≤ 1/R, so every branch is flyable. Every point/motion query goes through the injected
+`CollisionChecker`, with node times for time-indexed intruder checks (CPA, eqs. 2.4.4–2.4.5,
+are the checker's business). Deterministic for a seed: all randomness comes from one
+`numpy.random.Generator`.
+
+Where we differ from the source (and why) is listed in docs/ddrrt.md: area-uniform sampling by
+default, arcs instead of straight extensions for the fixed-wing case, the waypoint test on the
+first goal-directed collision, the breach rule that skips waypoints behind the breach, and
+optional B2 disc cap on the SDR budget.
+"""
+
+from __future__ import annotations
+
+import enum
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from planning.ddrrt.budget import BudgetBase, SdrBudget, compute_sdr_budget
+from planning.ddrrt.pdr import AdaptiveBias, BiasRule, CorruptionPolicy, WaypointSequence
+from planning.ddrrt.queries import LayerQueries
+from planning.ddrrt.routing import LayerChange, MapRouter, Router, Transition
+from planning.ddrrt.sampling import DEFAULT_SAMPLER, SamplerKind, in_cell, in_cells, map_one
+from planning.ddrrt.sdr import SdrAction, SdrOutcome, SdrSchedule
+from planning.ddrrt.steering import Extension, Steering
+from planning.ddrrt.tree import PSI, Continuation, Forest, T, X, Y
+from planning.protocols import CollisionChecker, PlanStatus, StopCondition, never_stop
+from sta_maps.model import StaMap
+
+
+class Mode(enum.Enum):
+    """Which dispersion reduction is driving the growth."""
+
+    PDR = "pdr"
+    SDR = "sdr"
+    DONE = "done"
+
+
+class RandomRegion(enum.Enum):
+    """Where PDR's non-goal seeds are drawn."""
+
+    WINDOW = "window"  # the route's current cell and the next one (needs a map)
+    DOMAIN = "domain"  # the whole domain rectangle (PDR-only, Figures 41–44)
+
+
+class EventKind(enum.Enum):
+    """What the planner logs as it goes (for the decision trace and dashboards)."""
+
+    WAYPOINT_REACHED = "waypoint_reached"
+    WAYPOINT_CORRUPTED = "waypoint_corrupted"
+    ENTER_SDR = "enter_sdr"
+    SDR_BREACHED = "sdr_breached"
+    SDR_FAILED = "sdr_failed"
+    REROUTE = "reroute"
+    LAYER_CHANGE = "layer_change"
+    NO_SOLUTION = "no_solution"
+
+
+@dataclass(frozen=True)
+class Event:
+    """One entry of the decision trace; `sample` is the seed count when it happened."""
+
+    kind: EventKind
+    sample: int
+    detail: str
+    cells: tuple[int, ...] = ()
+    budget: SdrBudget | None = None
+
+
+@dataclass(frozen=True)
+class AircraftState:
+    """Where the aircraft is (local ENU metres, heading math convention, seconds)."""
+
+    x_m: float
+    y_m: float
+    alt_amsl_m: float
+    heading_rad: float = 0.0
+    t_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlanProblem:
+    """What to plan: from `start` on `layer`, along `route_cells` (global cell indices, the
+    start's cell first) and its `waypoints` (N, 2), to `goal_xy`. Without a map, route_cells
+    is empty and `domain` bounds the random seeds."""
+
+    start: AircraftState
+    goal_xy: tuple[float, float]
+    waypoints: np.ndarray
+    route_cells: tuple[int, ...] = ()
+    layer: int = 0
+    domain: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        wp = np.atleast_2d(np.asarray(self.waypoints, float)).reshape(-1, 2)
+        goal = np.asarray(self.goal_xy, float)
+        if wp.shape[0] == 0 or not np.allclose(wp[-1], goal):
+            wp = np.vstack([wp, goal])
+        object.__setattr__(self, "waypoints", wp)
+
+
+@dataclass(frozen=True)
+class DdrrtParams:
+    """Planner parameters (SI units). The defaults are the source's where it gives them."""
+
+    total_samples: int = 2000
+    airspeed_mps: float = 30.0
+    step_s: float | None = 2.0  # V·Δt extension; None = free extension (Figure 34)
+    turn_radius_m: float | None = 250.0  # None/0 = holonomic sphere
+    goal_tol_m: float = 60.0
+    waypoint_tol_m: float = 60.0
+    bias_rule: BiasRule = field(default_factory=BiasRule)
+    corruption: CorruptionPolicy = CorruptionPolicy.KEEP_GOAL
+    sampler: SamplerKind = DEFAULT_SAMPLER
+    random_region: RandomRegion = RandomRegion.WINDOW
+    use_sdr: bool = True
+    sdr_window_cells: int = 2  # C_safe and the next cell (“the next two cells”)
+    budget_base: BudgetBase = BudgetBase.TOTAL
+    budget_disc_cap: bool = False  # source recommendation B2
+    k_routes: int = 5
+    follow_reroutes: bool = True  # False: return at the first REROUTE decision
+    allow_layer_change: bool = True
+    follow_layer_change: bool = True
+    max_flight_path_angle_rad: float = math.radians(8.0)
+    chord_tol_m: float = 1.0
+    heading_weight_m: float | None = None  # None: R for fixed-wing, 0 holonomic
+    time_indexed: bool = True
+
+    def __post_init__(self) -> None:
+        if self.total_samples < 1:
+            raise ValueError(f"total_samples must be ≥ 1, got {self.total_samples}")
+        if not self.airspeed_mps > 0:
+            raise ValueError(f"airspeed_mps must be > 0, got {self.airspeed_mps}")
+        if self.step_s is not None and not self.step_s > 0:
+            raise ValueError(f"step_s must be > 0 or None, got {self.step_s}")
+        if self.sdr_window_cells < 1:
+            raise ValueError(f"sdr_window_cells must be ≥ 1, got {self.sdr_window_cells}")
+
+    def steering(self) -> Steering:
+        step = None if self.step_s is None else self.airspeed_mps * self.step_s
+        return Steering(self.turn_radius_m, step, self.chord_tol_m)
+
+
+@dataclass(frozen=True)
+class PlannerState:
+    """A snapshot of the planner for logs and dashboards."""
+
+    mode: Mode
+    bias_pct: int
+    layer: int
+    route: tuple[int, ...]
+    active_waypoint: int
+    n_waypoints: int
+    n_trees: int
+    n_nodes: int
+    samples_used: int
+    total_samples: int
+    sdr_window: tuple[int, ...]
+    sdr_budget: int
+    sdr_used: int
+    excluded_transitions: tuple[Transition, ...]
+    n_collisions: int
+    checks: int
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of one `solve`: the status, the continuation (the branch to the goal, or to the
+    node nearest to it), the decision trace, and the route/layer it ends on."""
+
+    status: PlanStatus
+    path: Continuation | None
+    events: tuple[Event, ...]
+    route: tuple[int, ...]
+    waypoints: np.ndarray
+    layer: int
+    state: PlannerState
+    samples: int
+    nodes: int
+    checks: int
+    collisions: np.ndarray  # (K, 2, 2) marked colliding segments (start xy, end xy)
+    forest_xy: np.ndarray  # (N, 2) node positions
+    forest_parent: np.ndarray  # (N,) parent index (−1 for the first root)
+    forest_tree: np.ndarray  # (N,) tree id
+    forest_sample: np.ndarray  # (N,) seed count when each node was added
+    layer_change: LayerChange | None = None
+    decision_sample: int | None = None  # seed count of the first collision (obstacle seen)
+    decision_s: float | None = None  # clock time from first collision to the outcome
+
+    @property
+    def success(self) -> bool:
+        return self.status is PlanStatus.EXACT
+
+
+@dataclass
+class _Run:
+    """Mutable state of one solve (kept off the planner object so solves don't interfere)."""
+
+    forest: Forest
+    seq: WaypointSequence
+    route: tuple[int, ...]
+    layer: int
+    alt_m: float
+    bias: AdaptiveBias
+    queries: LayerQueries
+    mode: Mode = Mode.PDR
+    samples: int = 0
+    active_tree: int = 0
+    route_pos: int = 0
+    schedule: SdrSchedule | None = None
+    budget: SdrBudget | None = None
+    excluded: list[Transition] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    collisions: list[tuple[float, float, float, float]] = field(default_factory=list)
+    node_sample: list[int] = field(default_factory=list)
+    tested_waypoints: set[int] = field(default_factory=set)
+    last_safe_node: int = 0
+    first_collision_sample: int | None = None
+    first_collision_time: float | None = None
+
+
+class DDRRT:
+    """The Double Dispersion-Reduced RRT over a `StaMap` and a shared `CollisionChecker`.
+
+    `sta_map` may be None for PDR-only planning (then `params.use_sdr` must be False or the
+    problem has no route). `router` defaults to `MapRouter(sta_map)`.
+    """
+
+    name = "ddrrt"
+
+    def __init__(self, sta_map: StaMap | None, checker: CollisionChecker,
+                 params: DdrrtParams = DdrrtParams(), seed: int = 0,
+                 router: Router | None = None) -> None:
+        self.sta_map = sta_map
+        self.checker = checker
+        self.params = params
+        self.rng = np.random.default_rng(seed)
+        self.router: Router | None = router if router is not None else (
+            MapRouter(sta_map) if sta_map is not None else None)
+        self.steer = params.steering()
+        hw = params.heading_weight_m
+        self._heading_w = (hw if hw is not None else (params.turn_radius_m or 0.0))
+        self._last: _Run | None = None
+
+    # ------------------------------------------------------------------ geometry helpers
+    def _geom(self, cells: tuple[int, ...]) -> np.ndarray:
+        assert self.sta_map is not None
+        return self.sta_map.cell_geom[list(cells)]
+
+    def _query_extension(self, run: _Run, node: int, ext: Extension) -> bool:
+        p = run.forest.pose[node]
+        pts = self.steer.chords(float(p[X]), float(p[Y]), float(p[PSI]), ext)
+        ts = None
+        if run.queries.time_indexed:
+            s = np.linspace(0.0, ext.length_m, pts.shape[0])
+            ts = float(p[T]) + s / self.params.airspeed_mps
+        return run.queries.motion(pts[:, :2], ts)
+
+    def _point_free(self, run: _Run, xy: np.ndarray, t_s: float) -> bool:
+        return run.queries.point(float(xy[0]), float(xy[1]), t_s)
+
+    def _try_extend(self, run: _Run, target: np.ndarray, tree: int | None
+                    ) -> tuple[int, Extension, bool]:
+        node = run.forest.nearest(float(target[0]), float(target[1]), tree, self._heading_w)
+        p = run.forest.pose[node]
+        ext = self.steer.extend(float(p[X]), float(p[Y]), float(p[PSI]),
+                                float(target[0]), float(target[1]))
+        if ext.length_m <= 0:
+            return node, ext, False
+        return node, ext, self._query_extension(run, node, ext)
+
+    def _add(self, run: _Run, node: int, ext: Extension, new_tree: bool = False) -> int:
+        p = run.forest.pose[node]
+        t = float(p[T]) + ext.length_m / self.params.airspeed_mps
+        i = run.forest.add((ext.end_x_m, ext.end_y_m, run.alt_m, ext.end_heading_rad, t), node,
+                           ext.curvature_per_m, ext.length_m, new_tree)
+        run.node_sample.append(run.samples)
+        return i
+
+    def _mark_collision(self, run: _Run, node: int, ext: Extension, clock: Callable[[], float]
+                        | None) -> None:
+        p = run.forest.pose[node]
+        run.collisions.append((float(p[X]), float(p[Y]), ext.end_x_m, ext.end_y_m))
+        if run.first_collision_sample is None:
+            run.first_collision_sample = run.samples
+            run.first_collision_time = clock() if clock is not None else None
+
+    def _cell_of(self, run: _Run, xy: np.ndarray) -> tuple[int, int]:
+        """(route index, global cell) of a point: the earliest route cell from route_pos on that
+        holds it (a pinch point belongs to the cell we came from), else any layer cell."""
+        route = run.route
+        if route:
+            hits = np.flatnonzero(in_cells(xy, self._geom(route), tol_m=1e-6)[0])
+            ahead = hits[hits >= run.route_pos]
+            if ahead.size:
+                return int(ahead[0]), route[int(ahead[0])]
+            if hits.size:
+                return int(hits[-1]), route[int(hits[-1])]
+        if self.sta_map is not None and isinstance(self.router, MapRouter):
+            return -1, self.router.locate(xy, run.layer)
+        return -1, -1
+
+    def _window(self, run: _Run) -> tuple[int, ...]:
+        pos = min(run.route_pos, len(run.route) - 1)
+        return run.route[pos: pos + max(2, self.params.sdr_window_cells)]
+
+    def _random_seed(self, run: _Run, problem: PlanProblem) -> np.ndarray:
+        p = self.params
+        if p.random_region is RandomRegion.WINDOW and run.route and self.sta_map is not None:
+            window = self._window(run)
+            area = np.cumsum(self.sta_map.cell_area_m2[list(window)])
+            k = int(np.searchsorted(area, self.rng.random() * area[-1], side="right"))
+            cell = self.sta_map.cell_geom[window[min(k, len(window) - 1)]]
+            u, v = self.rng.random(2)
+            return np.array(map_one(float(u), float(v), cell, p.sampler))
+        dom = problem.domain or (self.sta_map.domain if self.sta_map is not None else None)
+        if dom is None:
+            raise ValueError("PDR needs a domain (problem.domain or a map) for random seeds")
+        u = self.rng.random(2)
+        return np.array([dom[0] + u[0] * (dom[2] - dom[0]), dom[1] + u[1] * (dom[3] - dom[1])])
+
+    # ------------------------------------------------------------------ state machine
+    def _after_new_node(self, run: _Run, node: int, problem: PlanProblem) -> bool:
+        """Waypoint bookkeeping for a new node; True when the goal is reached."""
+        pos = run.forest.pose[node, :2]
+        goal = run.seq.points[-1]
+        if math.dist(pos, goal) <= self.params.goal_tol_m:
+            return True
+        while (not run.seq.at_goal
+               and math.dist(pos, run.seq.target) <= self.params.waypoint_tol_m):
+            run.events.append(Event(EventKind.WAYPOINT_REACHED, run.samples,
+                                    f"waypoint {run.seq.active} reached"))
+            run.seq = run.seq.advance()
+            run.last_safe_node = node
+            if run.route:
+                idx, _ = self._cell_of(run, pos)
+                if idx >= 0:
+                    run.route_pos = max(run.route_pos, idx)
+        return False
+
+    def _enter_sdr(self, run: _Run) -> None:
+        assert self.sta_map is not None
+        safe_xy = run.forest.pose[run.last_safe_node, :2]
+        idx, cell = self._cell_of(run, safe_xy)
+        if idx >= 0:
+            run.route_pos = idx
+            window = run.route[idx: idx + self.params.sdr_window_cells]
+        else:
+            nxt = run.route[min(run.route_pos + 1, len(run.route) - 1)]
+            window = (cell, nxt) if cell >= 0 and cell != nxt else (nxt,)
+        layer = self.sta_map.layers[run.layer]
+        base = (self.params.total_samples if self.params.budget_base is BudgetBase.TOTAL
+                else self.params.total_samples - run.samples)
+        radius = getattr(self.checker, "radius_m", None) if self.params.budget_disc_cap else None
+        run.budget = compute_sdr_budget(self.sta_map.cell_area_m2, window, layer.free_area_m2,
+                                        max(base, 1), radius)
+        run.schedule = SdrSchedule(window, run.budget.branches)
+        run.mode = Mode.SDR
+        run.active_tree = int(run.forest.tree[run.last_safe_node])
+        run.events.append(Event(EventKind.ENTER_SDR, run.samples,
+                                f"bias {run.bias.pct} % ≤ {run.bias.rule.sdr_threshold_pct} %: "
+                                f"SDR in cells {list(window)}; {run.budget.describe()}",
+                                window, run.budget))
+
+    def _sdr_step(self, run: _Run, problem: PlanProblem) -> int | None:
+        """One Appendix A iteration; returns a new node index (or None)."""
+        sched = run.schedule
+        assert sched is not None
+        u, v = (float(c) for c in self.rng.random(2))
+        rooted = False
+        new_node: int | None = None
+        if sched.action is SdrAction.TRY_NEXT_CELL:
+            nxt = sched.next_cell
+            assert nxt is not None
+            g_next = self.sta_map.cell_geom[nxt]  # type: ignore[union-attr]
+            x2 = np.array(map_one(u, v, g_next, self.params.sampler))
+            node, ext, ok = self._try_extend(run, x2, run.active_tree)
+            if ok and in_cell(ext.end_x_m, ext.end_y_m, g_next):
+                new_node = self._add(run, node, ext, new_tree=True)
+                run.active_tree = int(run.forest.tree[new_node])
+                rooted = True
+            elif ok:
+                # A bounded (V·Δt) extension toward TC_next that is free but falls short of it:
+                # it still grows the active tree (Appendix A assumes the connection reaches
+                # x2, which only free extension guarantees).
+                new_node = self._add(run, node, ext)
+                run.schedule = sched.after_iteration(False)
+                return new_node
+            else:
+                self._mark_collision(run, node, ext, None)
+        if not rooted:
+            cur = self.sta_map.cell_geom[sched.current_cell]  # type: ignore[union-attr]
+            x2 = np.array(map_one(u, v, cur, self.params.sampler))
+            node, ext, ok = self._try_extend(run, x2, run.active_tree)
+            if ok:
+                new_node = self._add(run, node, ext)
+            else:
+                self._mark_collision(run, node, ext, None)
+        run.schedule = sched.after_iteration(rooted)
+        return new_node
+
+    def _after_breach(self, run: _Run) -> None:
+        sched = run.schedule
+        assert sched is not None
+        run.events.append(Event(EventKind.SDR_BREACHED, run.samples,
+                                f"tree rooted in cell {sched.current_cell} after {sched.used} "
+                                f"of {sched.budget} SDR seeds", sched.window))
+        last = sched.current_cell
+        run.route_pos = run.route.index(last) if last in run.route else run.route_pos
+        behind = self._geom(sched.window[:-1])
+        g_last = self._geom((last,))
+        while not run.seq.at_goal:
+            tgt = run.seq.target[None, :]
+            if bool(in_cells(tgt, behind).any()) and not bool(in_cells(tgt, g_last)[0, 0]):
+                run.seq = run.seq.advance()
+            else:
+                break
+        run.last_safe_node = run.forest.tree_roots[run.active_tree]
+        run.mode = Mode.PDR
+        run.bias = AdaptiveBias.start(self.params.bias_rule)
+        run.schedule = None
+
+    def _reroute(self, run: _Run, problem: PlanProblem) -> tuple[bool, PlanStatus | None]:
+        """After SDR failure: (continue growing?, terminal status if any)."""
+        sched = run.schedule
+        assert sched is not None and self.router is not None and self.sta_map is not None
+        cur = sched.current_cell
+        nxt = sched.next_cell
+        failed = (cur, nxt) if nxt is not None else None
+        if failed is not None:
+            run.excluded.append(failed)
+        run.events.append(Event(EventKind.SDR_FAILED, run.samples,
+                                f"SDR spent {sched.used} of {sched.budget} seeds without "
+                                f"breaching {cur} → {nxt}", sched.window, run.budget))
+        goal = np.asarray(problem.goal_xy, float)
+        goal_cell = (self.router.locate(goal, run.layer) if isinstance(self.router, MapRouter)
+                     else run.route[-1])
+        routes = self.router.alternatives(cur, goal_cell, self.params.k_routes,
+                                          run.excluded) if goal_cell >= 0 else []
+        routes = [r for r in routes if not _uses_any(r, run.excluded)]
+        if routes:
+            new_route = routes[0]
+            run.events.append(Event(EventKind.REROUTE, run.samples,
+                                    f"excluding {failed}: reroute {list(new_route)} "
+                                    f"({len(routes)} alternatives)", new_route))
+            wp = self.router.waypoints(new_route)
+            wp = wp[1:] if len(new_route) > 1 else wp  # we are in the first cell already
+            run.seq = WaypointSequence(np.vstack([wp, goal]) if not np.allclose(wp[-1], goal)
+                                       else wp)
+            run.route = new_route
+            run.route_pos = 0
+            run.tested_waypoints = set()
+            run.bias = AdaptiveBias.start(self.params.bias_rule)
+            run.mode = Mode.PDR
+            run.schedule = None
+            return (self.params.follow_reroutes, None if self.params.follow_reroutes
+                    else PlanStatus.REROUTE)
+        run.schedule = None
+        return False, None
+
+    # ------------------------------------------------------------------ the public call
+    def solve(self, problem: PlanProblem, stop: StopCondition = never_stop,
+              clock: Callable[[], float] | None = None) -> PlanResult:
+        """Plan from `problem.start` toward `problem.goal_xy` (see the module docstring)."""
+        p = self.params
+        s = problem.start
+        forest = Forest(max(256, 2 * p.total_samples + 8))
+        run = _Run(forest, WaypointSequence(problem.waypoints), tuple(problem.route_cells),
+                   problem.layer, s.alt_amsl_m, AdaptiveBias.start(p.bias_rule),
+                   LayerQueries(self.checker, problem.layer, s.alt_amsl_m, p.time_indexed))
+        self._last = run
+        forest.add((s.x_m, s.y_m, s.alt_amsl_m, s.heading_rad, s.t_s), -1, 0.0, 0.0)
+        run.node_sample.append(0)
+        if p.use_sdr and (self.sta_map is None or not run.route):
+            raise ValueError("SDR needs a map and a route (or set use_sdr=False)")
+        if not self._point_free(run, np.array([s.x_m, s.y_m]), s.t_s):
+            return self._result(run, PlanStatus.INVALID_START, None, clock)
+        if not self._point_free(run, np.asarray(problem.goal_xy, float), s.t_s):
+            return self._result(run, PlanStatus.INVALID_GOAL, None, clock)
+        if self._after_new_node(run, 0, problem):
+            return self._result(run, PlanStatus.EXACT, 0, clock)
+        while run.samples < p.total_samples:
+            if stop():
+                return self._result(run, PlanStatus.APPROXIMATE, None, clock)
+            run.samples += 1
+            if run.mode is Mode.PDR:
+                reached = self._pdr_step(run, problem, clock)
+            else:
+                new = self._sdr_step(run, problem)
+                reached = new is not None and self._after_new_node(run, new, problem)
+                if reached:
+                    return self._result(run, PlanStatus.EXACT, new, clock)
+                assert run.schedule is not None
+                outcome = run.schedule.outcome
+                if outcome is SdrOutcome.BREACHED:
+                    self._after_breach(run)
+                elif outcome is SdrOutcome.FAILED:
+                    cont, status = self._reroute(run, problem)
+                    if status is not None:
+                        return self._result(run, status, run.last_safe_node, clock)
+                    if not cont:
+                        return self._layer_or_nothing(run, problem, stop, clock)
+                continue
+            if reached is not None:
+                return self._result(run, PlanStatus.EXACT, reached, clock)
+        return self._result(run, PlanStatus.APPROXIMATE, None, clock)
+
+    def _pdr_step(self, run: _Run, problem: PlanProblem, clock: Callable[[], float] | None
+                  ) -> int | None:
+        """One PDR seed; returns the goal node when the goal is reached."""
+        goal_directed = run.bias.goal_directed(float(self.rng.random()))
+        target = run.seq.target if goal_directed else self._random_seed(run, problem)
+        node, ext, ok = self._try_extend(run, target, run.active_tree)
+        if ok:
+            new = self._add(run, node, ext)
+            run.bias = run.bias.on_free()
+            if self._after_new_node(run, new, problem):
+                return new
+            return None
+        if ext.length_m > 0:
+            self._mark_collision(run, node, ext, clock)
+        run.bias = run.bias.on_collision()
+        if goal_directed:
+            run.last_safe_node = node
+            wi = run.seq.active
+            if wi not in run.tested_waypoints:
+                run.tested_waypoints.add(wi)
+                t_wp = float(run.forest.pose[node, T]) + math.dist(
+                    run.forest.pose[node, :2], run.seq.target) / self.params.airspeed_mps
+                if not run.seq.at_goal and not self._point_free(run, run.seq.target, t_wp):
+                    run.seq = run.seq.corrupt(wi, self.params.corruption)
+                    run.events.append(Event(EventKind.WAYPOINT_CORRUPTED, run.samples,
+                                            f"waypoint {wi} obstructed: "
+                                            f"{self.params.corruption.value}"))
+        if self.params.use_sdr and run.bias.switch_to_sdr:
+            self._enter_sdr(run)
+        return None
+
+    def _layer_or_nothing(self, run: _Run, problem: PlanProblem, stop: StopCondition,
+                          clock: Callable[[], float] | None) -> PlanResult:
+        p = self.params
+        node = run.last_safe_node
+        if p.allow_layer_change and isinstance(self.router, MapRouter):
+            pose = run.forest.pose[node]
+            cell = self._cell_of(run, pose[None, :2])[1]
+            options = self.router.layer_changes(
+                (float(pose[X]), float(pose[Y]), float(pose[PSI])), run.alt_m, cell,
+                np.asarray(problem.goal_xy, float), p.turn_radius_m,
+                p.max_flight_path_angle_rad, self.checker, float(pose[T]), p.airspeed_mps)
+            run.queries.checks += 1 if options else 0
+            if options:
+                lc = options[0]
+                run.events.append(Event(EventKind.LAYER_CHANGE, run.samples,
+                                        f"layer {lc.from_layer} → {lc.to_layer}: climb "
+                                        f"{lc.length_m:.0f} m at "
+                                        f"{math.degrees(lc.flight_path_angle_rad):.1f}°, "
+                                        f"route {list(lc.route)}", lc.route))
+                climb_t = float(pose[T]) + lc.length_m / p.airspeed_mps
+                climb = Continuation(
+                    np.array([pose, [lc.end_xyz[0], lc.end_xyz[1], lc.end_xyz[2],
+                                     lc.heading_rad, climb_t]]),
+                    np.array([lc.curvature_per_m]), np.array([lc.length_m]))
+                head = Continuation.from_forest(run.forest, node).concat(climb)
+                if not p.follow_layer_change or run.samples >= p.total_samples:
+                    return self._result(run, PlanStatus.LAYER_CHANGE, None, clock, head, lc)
+                return self._continue_on_layer(run, problem, lc, head, stop, clock)
+        run.events.append(Event(EventKind.NO_SOLUTION, run.samples,
+                                "no route avoids the failed transitions on any reachable layer"))
+        return self._result(run, PlanStatus.NO_SOLUTION, node, clock)
+
+    def _continue_on_layer(self, run: _Run, problem: PlanProblem, lc: LayerChange,
+                           head: Continuation, stop: StopCondition,
+                           clock: Callable[[], float] | None) -> PlanResult:
+        assert self.router is not None
+        wp = self.router.waypoints(lc.route)
+        sub_problem = PlanProblem(
+            AircraftState(lc.end_xyz[0], lc.end_xyz[1], lc.end_xyz[2], lc.heading_rad,
+                          float(head.end[T])),
+            problem.goal_xy, wp[1:] if len(lc.route) > 1 else wp, lc.route, lc.to_layer)
+        sub = DDRRT(self.sta_map, self.checker,
+                    replace(self.params, total_samples=self.params.total_samples - run.samples,
+                            follow_layer_change=False),
+                    seed=int(self.rng.integers(2**63)), router=self.router)
+        res = sub.solve(sub_problem, stop, clock)
+        path = head.concat(res.path) if res.path is not None else head
+        status = res.status if res.status is not PlanStatus.EXACT else PlanStatus.EXACT
+        base = self._result(run, PlanStatus.LAYER_CHANGE, None, clock, head, lc)
+        return replace(
+            base, status=status if status is PlanStatus.EXACT else PlanStatus.LAYER_CHANGE,
+            path=path, events=base.events + res.events, route=res.route,
+            waypoints=res.waypoints, layer=res.layer, samples=base.samples + res.samples,
+            nodes=base.nodes + res.nodes, checks=base.checks + res.checks,
+            collisions=np.concatenate([base.collisions, res.collisions]),
+            decision_s=base.decision_s)
+
+    def _result(self, run: _Run, status: PlanStatus, node: int | None,
+                clock: Callable[[], float] | None, path: Continuation | None = None,
+                layer_change: LayerChange | None = None) -> PlanResult:
+        f = run.forest
+        if path is None and f.n > 0 and status not in (PlanStatus.INVALID_START,
+                                                       PlanStatus.INVALID_GOAL):
+            if node is None:
+                goal = run.seq.points[-1]
+                node = int(np.argmin(np.hypot(f.pose[: f.n, X] - goal[0],
+                                              f.pose[: f.n, Y] - goal[1])))
+            path = Continuation.from_forest(f, node)
+        if status is PlanStatus.APPROXIMATE and f.n <= 1:
+            status = PlanStatus.TIMEOUT
+        decision_s = None
+        if clock is not None and run.first_collision_time is not None:
+            decision_s = clock() - run.first_collision_time
+        run.mode = Mode.DONE
+        return PlanResult(
+            status=status, path=path, events=tuple(run.events), route=run.route,
+            waypoints=run.seq.remaining(), layer=run.layer, state=self._snapshot(run),
+            samples=run.samples, nodes=f.n, checks=run.queries.checks,
+            collisions=np.asarray(run.collisions, float).reshape(-1, 2, 2),
+            forest_xy=f.pose[: f.n, :2].copy(), forest_parent=f.parent[: f.n].copy(),
+            forest_tree=f.tree[: f.n].copy(),
+            forest_sample=np.asarray(run.node_sample[: f.n], dtype=np.int64),
+            layer_change=layer_change, decision_sample=run.first_collision_sample,
+            decision_s=decision_s)
+
+    def _snapshot(self, run: _Run) -> PlannerState:
+        sched = run.schedule
+        return PlannerState(
+            mode=run.mode, bias_pct=run.bias.pct, layer=run.layer, route=run.route,
+            active_waypoint=run.seq.active, n_waypoints=int(run.seq.points.shape[0]),
+            n_trees=run.forest.n_trees, n_nodes=run.forest.n, samples_used=run.samples,
+            total_samples=self.params.total_samples,
+            sdr_window=sched.window if sched else (), sdr_budget=sched.budget if sched else 0,
+            sdr_used=sched.used if sched else 0, excluded_transitions=tuple(run.excluded),
+            n_collisions=len(run.collisions), checks=run.queries.checks)
+
+    def state(self) -> PlannerState | None:
+        """Snapshot of the last (or current) solve, for logs and dashboards."""
+        return self._snapshot(self._last) if self._last is not None else None
+
+
+def _uses_any(route: tuple[int, ...], excluded: list[Transition]) -> bool:
+    bad = {frozenset(t) for t in excluded}
+    return any(frozenset((a, b)) in bad for a, b in itertools.pairwise(route))
+

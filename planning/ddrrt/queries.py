@@ -1,0 +1,66 @@
+"""Validity queries through the shared collision world, counted the same way for every
+planner (the benchmark's `checks`: one state query or one motion query counts one, however
+many chords or layers the world looks at to answer it).
+
+`LayerQueries` answers for one altitude layer. It uses the world's 2-D per-layer API
+(`layer_points_free` / `layer_segments_free`, cheaper: no altitude bookkeeping) when the world
+has it and no time-indexed answer is needed; otherwise the `CollisionChecker` protocol's 3-D
+calls with node times, so moving intruders (CPA, eqs. 2.4.4–2.4.5) are avoided.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planning.protocols import CollisionChecker
+
+
+@dataclass
+class LayerQueries:
+    """Counted point/motion queries on layer `layer` at altitude `alt_amsl_m`."""
+
+    checker: CollisionChecker
+    layer: int
+    alt_amsl_m: float
+    time_indexed: bool = True
+    checks: int = 0
+    point_checks: int = 0
+    motion_checks: int = 0
+
+    def __post_init__(self) -> None:
+        self._planar = (hasattr(self.checker, "layer_segments_free")
+                        and hasattr(self.checker, "layer_points_free")
+                        and not self.time_indexed)
+
+    @property
+    def planar(self) -> bool:
+        """True when the 2-D per-layer API answers."""
+        return self._planar
+
+    def point(self, x_m: float, y_m: float, t_s: float | None = None) -> bool:
+        """One state query."""
+        self.checks += 1
+        self.point_checks += 1
+        if self._planar:
+            return bool(self.checker.layer_points_free(  # type: ignore[attr-defined]
+                np.array([[x_m, y_m]]), self.layer)[0])
+        t = np.array([t_s]) if (self.time_indexed and t_s is not None) else None
+        return bool(self.checker.points_free(np.array([[x_m, y_m, self.alt_amsl_m]]), t)[0])
+
+    def motion(self, xy: np.ndarray, t_s: np.ndarray | None = None) -> bool:
+        """One motion query: the polyline through the (n + 1, 2) points `xy` (chords of one
+        arc), with times (n + 1,) for time-indexed obstacles."""
+        self.checks += 1
+        self.motion_checks += 1
+        if self._planar:
+            return bool(np.all(self.checker.layer_segments_free(  # type: ignore[attr-defined]
+                xy[:-1], xy[1:], self.layer)))
+        z = np.full((xy.shape[0], 1), self.alt_amsl_m)
+        xyz = np.hstack([xy, z])
+        if self.time_indexed and t_s is not None:
+            ok = self.checker.segments_free(xyz[:-1], xyz[1:], t_s[:-1], t_s[1:])
+        else:
+            ok = self.checker.segments_free(xyz[:-1], xyz[1:])
+        return bool(np.all(ok))

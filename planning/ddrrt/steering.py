@@ -1,0 +1,139 @@
+"""Tree extension: time-bounded or free (source V-1, Figure 34), holonomic or fixed-wing.
+
+The source extends a branch from the nearest node toward the sample either by at most the
+distance flown in one simulation step (V·Δt, “simulation-time-bounded”) or all the way
+(“free”). For a fixed-wing aircraft we extend along a *circular arc* leaving the node with
+the node's heading, whose curvature is the one that passes through the target, clamped to
+±1/R (turn-rate-bounded steering, R = V²/(g·tan φ_max)). Every edge therefore starts with its
+parent's heading and has curvature ≤ 1/R, so every root-to-leaf branch is G¹-continuous and
+flyable; the source's holonomic sphere is the R = 0 case (straight segments).
+
+An arc is collision-checked as chords; the chord count keeps the sagitta (the arc's largest
+distance from its chord, l²κ/8 for a chord of arc length l) below `chord_tol_m`, which is the
+margin by which the swept safety sphere may be under-estimated (documented, and used by the
+ground-truth tests).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Extension:
+    """One proposed edge: an arc of `length_m` with signed `curvature_per_m` (left > 0) from a
+    node to `end` (x_m, y_m, heading_rad); `reached` when it ends on the target."""
+
+    end_x_m: float
+    end_y_m: float
+    end_heading_rad: float
+    length_m: float
+    curvature_per_m: float
+    reached: bool
+
+
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Angle wrapped to [−π, π)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def arc_point(x: float, y: float, psi: float, kappa: float, s: float) -> tuple[float, float, float]:
+    """Pose after flying arc length `s` (m) with curvature `kappa` (1/m) from (x, y, psi)."""
+    if abs(kappa) < 1e-12:
+        return x + s * math.cos(psi), y + s * math.sin(psi), psi
+    p1 = psi + kappa * s
+    return (x + (math.sin(p1) - math.sin(psi)) / kappa,
+            y - (math.cos(p1) - math.cos(psi)) / kappa, p1)
+
+
+def arc_points(x: float, y: float, psi: float, kappa: float, s: np.ndarray) -> np.ndarray:
+    """(N, 3) poses at arc lengths `s` along an arc (vectorised `arc_point`)."""
+    s = np.asarray(s, float)
+    if abs(kappa) < 1e-12:
+        return np.column_stack([x + s * math.cos(psi), y + s * math.sin(psi),
+                                np.full_like(s, psi)])
+    p1 = psi + kappa * s
+    return np.column_stack([x + (np.sin(p1) - math.sin(psi)) / kappa,
+                            y - (np.cos(p1) - math.cos(psi)) / kappa, p1])
+
+
+@dataclass(frozen=True)
+class Steering:
+    """How a branch grows toward a target.
+
+    `turn_radius_m` None or 0: holonomic (the source's sphere), straight segments.
+    `step_m` None: free extension (Figure 34 right), else V·Δt (Figure 34 left).
+    `free_turn_limit_rad`: in free fixed-wing mode, an arc that cannot reach its target turns at
+    most this much (a free arc could otherwise circle forever).
+    """
+
+    turn_radius_m: float | None = None
+    step_m: float | None = None
+    chord_tol_m: float = 1.0
+    free_turn_limit_rad: float = math.pi / 2
+
+    def __post_init__(self) -> None:
+        if self.turn_radius_m is not None and self.turn_radius_m < 0:
+            raise ValueError(f"turn_radius_m must be ≥ 0, got {self.turn_radius_m}")
+        if self.step_m is not None and not self.step_m > 0:
+            raise ValueError(f"step_m must be > 0 or None, got {self.step_m}")
+        if not self.chord_tol_m > 0:
+            raise ValueError(f"chord_tol_m must be > 0, got {self.chord_tol_m}")
+
+    @property
+    def fixed_wing(self) -> bool:
+        return bool(self.turn_radius_m)
+
+    @property
+    def max_curvature_per_m(self) -> float:
+        return 1.0 / self.turn_radius_m if self.turn_radius_m else math.inf
+
+    def extend(self, x: float, y: float, psi: float, tx: float, ty: float) -> Extension:
+        """The edge from pose (x, y, psi) toward target (tx, ty)."""
+        dx, dy = tx - x, ty - y
+        d = math.hypot(dx, dy)
+        if d < 1e-9:
+            return Extension(x, y, psi, 0.0, 0.0, True)
+        step = self.step_m if self.step_m is not None else math.inf
+        if not self.fixed_wing:
+            length = min(step, d)
+            head = math.atan2(dy, dx)
+            reached = length >= d
+            ex, ey = (tx, ty) if reached else (x + length * dx / d, y + length * dy / d)
+            return Extension(ex, ey, head, length, 0.0, reached)
+        alpha = wrap_angle(math.atan2(dy, dx) - psi)
+        kmax = self.max_curvature_per_m
+        k_need = 2.0 * math.sin(alpha) / d  # the circle through the target tangent to psi
+        if abs(alpha) < math.pi / 2 and abs(k_need) <= kmax:
+            # reachable by a single arc of length d·α/sin α (≤ d·π/2)
+            s_full = d if abs(alpha) < 1e-9 else d * alpha / math.sin(alpha)
+            length = min(step, s_full)
+            kappa = k_need
+            reached = length >= s_full - 1e-9
+        else:
+            kappa = math.copysign(kmax, alpha if alpha != 0 else 1.0)
+            limit = self.free_turn_limit_rad / kmax
+            length = min(step, limit)
+            reached = False
+        if reached:
+            return Extension(tx, ty, psi + kappa * length, length, kappa, True)
+        ex, ey, eh = arc_point(x, y, psi, kappa, length)
+        return Extension(ex, ey, eh, length, kappa, False)
+
+    def chord_count(self, length_m: float, curvature_per_m: float) -> int:
+        """Chords needed so the sagitta of each is ≤ chord_tol_m."""
+        if abs(curvature_per_m) < 1e-12 or length_m <= 0:
+            return 1
+        max_piece = math.sqrt(8.0 * self.chord_tol_m / abs(curvature_per_m))
+        return max(1, math.ceil(length_m / max_piece))
+
+    def chords(self, x: float, y: float, psi: float, ext: Extension) -> np.ndarray:
+        """(n + 1, 3) poses at the chord ends of the edge `ext` leaving (x, y, psi)."""
+        n = self.chord_count(ext.length_m, ext.curvature_per_m)
+        s = np.linspace(0.0, ext.length_m, n + 1)
+        pts = arc_points(x, y, psi, ext.curvature_per_m, s)
+        pts[-1, 0], pts[-1, 1] = ext.end_x_m, ext.end_y_m
+        return pts

@@ -1,0 +1,137 @@
+"""The DDRRT's forest: nodes of several trees in one set of growable arrays.
+
+Appendix A roots a new tree in the next cell whose first extension goes back to the old tree;
+we store that link as the new root's parent, so a path from any node back to the aircraft is
+the parent chain whatever tree it crosses. Each edge is an arc (`curvature_per_m`,
+`length_m`) leaving its parent with the parent's heading (see `steering`); altitude varies
+linearly along an edge (only layer-change edges climb).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planning.ddrrt.steering import arc_points
+
+# columns of Forest.pose
+X, Y, ALT, PSI, T = range(5)
+
+
+class Forest:
+    """Growable node storage (internal to one planning call; not shared)."""
+
+    def __init__(self, capacity: int = 1024) -> None:
+        self.pose = np.empty((capacity, 5))
+        self.parent = np.empty(capacity, dtype=np.int64)
+        self.tree = np.empty(capacity, dtype=np.int32)
+        self.kappa = np.empty(capacity)
+        self.length = np.empty(capacity)
+        self.n = 0
+        self.n_trees = 0
+        self.tree_roots: list[int] = []
+
+    def _grow(self) -> None:
+        cap = 2 * self.pose.shape[0]
+        for name in ("pose", "parent", "tree", "kappa", "length"):
+            old = getattr(self, name)
+            new = np.empty((cap, *old.shape[1:]), dtype=old.dtype)
+            new[: self.n] = old[: self.n]
+            setattr(self, name, new)
+
+    def add(self, pose: tuple[float, float, float, float, float], parent: int,
+            kappa: float, length: float, new_tree: bool = False) -> int:
+        if self.n == self.pose.shape[0]:
+            self._grow()
+        i = self.n
+        self.pose[i] = pose
+        self.parent[i] = parent
+        self.kappa[i] = kappa
+        self.length[i] = length
+        if new_tree or self.n_trees == 0:
+            self.tree[i] = self.n_trees
+            self.tree_roots.append(i)
+            self.n_trees += 1
+        else:
+            self.tree[i] = self.tree[parent]
+        self.n += 1
+        return i
+
+    def nearest(self, tx: float, ty: float, tree: int | None, heading_weight_m: float) -> int:
+        """Node minimising distance + heading_weight_m·|heading error| to the target, over
+        one tree (or all when `tree` is None)."""
+        p = self.pose[: self.n]
+        if tree is None:
+            idx = None
+            dx, dy = tx - p[:, X], ty - p[:, Y]
+        else:
+            idx = np.flatnonzero(self.tree[: self.n] == tree)
+            dx, dy = tx - p[idx, X], ty - p[idx, Y]
+        cost = np.hypot(dx, dy)
+        if heading_weight_m > 0:
+            psi = p[:, PSI] if idx is None else p[idx, PSI]
+            err = np.abs((np.arctan2(dy, dx) - psi + math.pi) % (2 * math.pi) - math.pi)
+            cost = cost + heading_weight_m * err
+        j = int(np.argmin(cost))
+        return j if idx is None else int(idx[j])
+
+    def branch(self, node: int) -> np.ndarray:
+        """Node indices from the first root to `node`."""
+        out = []
+        while node >= 0:
+            out.append(node)
+            node = int(self.parent[node])
+        return np.asarray(out[::-1], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class Continuation:
+    """A path through the forest: node poses (N, 5) x_m, y_m, alt_amsl_m, heading_rad, t_s,
+    and the arcs between them (curvature_per_m, length_m of edge i → i+1)."""
+
+    poses: np.ndarray
+    curvature_per_m: np.ndarray
+    length_per_edge_m: np.ndarray
+
+    @classmethod
+    def from_forest(cls, forest: Forest, node: int) -> Continuation:
+        ids = forest.branch(node)
+        return cls(forest.pose[ids].copy(), forest.kappa[ids[1:]].copy(),
+                   forest.length[ids[1:]].copy())
+
+    @property
+    def length_m(self) -> float:
+        return float(self.length_per_edge_m.sum())
+
+    @property
+    def max_curvature_per_m(self) -> float:
+        return float(np.abs(self.curvature_per_m).max()) if self.curvature_per_m.size else 0.0
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.poses[-1]
+
+    def sample(self, spacing_m: float = 5.0) -> np.ndarray:
+        """(M, 5) poses along the arcs every ≤ spacing_m (ends included)."""
+        if spacing_m <= 0:
+            raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
+        out = [self.poses[:1]]
+        for i in range(self.curvature_per_m.size):
+            x, y, z, psi, t = self.poses[i]
+            z1, t1 = self.poses[i + 1, ALT], self.poses[i + 1, T]
+            length = float(self.length_per_edge_m[i])
+            n = max(1, math.ceil(length / spacing_m))
+            s = np.linspace(0.0, length, n + 1)[1:]
+            pts = arc_points(x, y, psi, float(self.curvature_per_m[i]), s)
+            frac = s / length if length > 0 else np.ones_like(s)
+            out.append(np.column_stack([pts[:, 0], pts[:, 1], z + frac * (z1 - z),
+                                        pts[:, 2], t + frac * (t1 - t)]))
+        return np.concatenate(out)
+
+    def concat(self, other: Continuation) -> Continuation:
+        """This path followed by `other` (whose first pose is this one's end)."""
+        return Continuation(np.concatenate([self.poses, other.poses[1:]]),
+                            np.concatenate([self.curvature_per_m, other.curvature_per_m]),
+                            np.concatenate([self.length_per_edge_m, other.length_per_edge_m]))

@@ -20,6 +20,7 @@ Per layer [lo, hi]:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -37,7 +38,7 @@ from sta_maps.builder import (
 )
 from sta_maps.contours import mask_footprint, obstacle_mask
 from sta_maps.geometry import Join, conservative_simplify, inflate
-from sta_maps.model import StaMap
+from sta_maps.model import StaMap, TerrainPreview
 from sta_maps.terrain import Terrain
 from strata.errors import UserError
 
@@ -76,6 +77,21 @@ def auto_layers(terrain: Terrain, *, clearance_m: float = 30.0, step_m: float | 
     return out
 
 
+def terrain_preview(terrain: Terrain, max_side: int = 600) -> TerrainPreview:
+    """Max-downsampled copy of the terrain, at most `max_side` posts on its long side."""
+    z = terrain.elev_amsl_m
+    f = max(1, math.ceil(max(z.shape) / max_side))
+    ny, nx = (z.shape[0] + f - 1) // f, (z.shape[1] + f - 1) // f
+    pad = np.full((ny * f, nx * f), -np.inf, np.float32)
+    pad[: z.shape[0], : z.shape[1]] = np.where(np.isnan(z), np.inf, z)
+    blocks = pad.reshape(ny, f, nx, f).max(axis=(1, 3))
+    blocks[np.isinf(blocks)] = np.nan
+    # Post of block (i, j): centre of its f × f footprint.
+    off = (f - 1) / 2.0
+    return TerrainPreview(blocks.astype(np.float32), terrain.x0_m + off * terrain.dx_m,
+                          terrain.y0_m + off * terrain.dy_m, f * terrain.dx_m, f * terrain.dy_m)
+
+
 def _corridors_lost(walled: shapely.Geometry, exact_obst: shapely.Geometry,
                     simpl_obst: shapely.Geometry, min_area_m2: float) -> dict[str, Any]:
     free_exact = shapely.difference(walled, exact_obst)
@@ -111,14 +127,15 @@ def build(terrain: Terrain, layers: Sequence[tuple[float, float]], clearance_m: 
           progress: Progress | None = None, *, join: Join | str = Join.MITRE,
           link_layers: LinkLayers | str = LinkLayers.ADJACENT,
           report_corridors: bool = True, allow_trivial_layers: bool = False,
-          read_s: float | None = None) -> StaMap:
+          read_s: float | None = None, provenance: dict[str, Any] | None = None) -> StaMap:
     """Build the STA map of `terrain` for `layers` [(lo, hi), …] (m AMSL).
 
     `clearance_m` vertical clearance below each layer floor, `radius_m` the aircraft's
     safety radius, `tolerance_m` the Douglas–Peucker tolerance (default: one post spacing).
     A layer entirely blocked (no free post) or entirely free (no obstacle post) is a
     `UserError` unless `allow_trivial_layers`. `read_s` (the time spent reading the DEM, if
-    the caller measured it) is recorded as the read/project stage.
+    the caller measured it) is recorded as the read/project stage; `provenance` entries
+    (e.g. the DEM's path) are added to the map's provenance.
     """
     validate_layer_bounds(layers)
     for name, v in (("clearance", clearance_m), ("radius", radius_m)):
@@ -185,14 +202,13 @@ def build(terrain: Terrain, layers: Sequence[tuple[float, float]], clearance_m: 
               "resample_margin_m": margin, "inflation_m": grow,
               "grid": {"x0_m": terrain.x0_m, "y0_m": terrain.y0_m, "dx_m": terrain.dx_m,
                        "dy_m": terrain.dy_m, "shape": list(terrain.shape)}}
-    provenance = {"source": "dem", "dem_name": terrain.source_name,
+    prov = {"source": "dem", "dem_name": terrain.source_name,
                   "dem_sha256": terrain.source_sha256, "dem_crs": terrain.source_crs,
                   "frame_crs": terrain.frame.crs,
                   "frame_origin_lat_deg": terrain.frame.origin_lat_deg,
                   "frame_origin_lon_deg": terrain.frame.origin_lon_deg,
-                  **{k: v for k, v in terrain.extra.items() if k != "source_path"},
-                  **({"dem_path": str(terrain.extra["source_path"])}
-                     if "source_path" in terrain.extra else {})}
-    return assemble(terrain.frame, terrain.bounds_m, inputs, radius_m,
-                    link_layers=link_layers, params=params, provenance=provenance,
-                    stats={"stages_s": stages}, progress=progress)
+                  **terrain.extra, **(provenance or {})}
+    m = assemble(terrain.frame, terrain.bounds_m, inputs, radius_m,
+                 link_layers=link_layers, params=params, provenance=prov,
+                 stats={"stages_s": stages}, progress=progress)
+    return dataclasses.replace(m, terrain_preview=terrain_preview(terrain))

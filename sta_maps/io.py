@@ -25,6 +25,7 @@ import json
 import os
 import struct
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from sta_maps.model import Layer, StaMap
+from sta_maps.model import Layer, StaMap, TerrainPreview
 from sta_maps.terrain import Frame
 from strata.errors import InputFileError
 
@@ -97,6 +98,7 @@ def _jsonable(obj: Any) -> Any:
 
 def to_bytes(m: StaMap) -> bytes:
     """Serialise a map to the `.sta` byte layout (see the module docstring)."""
+    t0 = time.perf_counter()
     obst_wkb, obst_off = _pack_wkb(np.array([ly.obstacles for ly in m.layers], dtype=object))
     core_wkb, core_off = _pack_wkb(np.array([ly.obstacles_core for ly in m.layers],
                                             dtype=object))
@@ -113,9 +115,18 @@ def to_bytes(m: StaMap) -> bytes:
     }
     arrays = {k: np.ascontiguousarray(np.asarray(v).astype(_ARRAYS[k][0], copy=False))
               for k, v in arrays.items()}
+    tp = m.terrain_preview
+    preview_meta = None
+    if tp is not None:
+        arrays["preview_elev"] = np.ascontiguousarray(tp.elev_amsl_m, np.float32)
+        preview_meta = {"x0_m": tp.x0_m, "y0_m": tp.y0_m, "dx_m": tp.dx_m, "dy_m": tp.dy_m}
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     payload = buf.getvalue()
+    stats = dict(m.stats)
+    # The "write" stage is the serialisation measured here (geometry → WKB, arrays → npz);
+    # the disk write and fsync that follow are not in it.
+    stats["stages_s"] = {**stats.get("stages_s", {}), "write": time.perf_counter() - t0}
     header = {
         "format": "strata-sta",
         "format_version": FORMAT_VERSION,
@@ -127,7 +138,8 @@ def to_bytes(m: StaMap) -> bytes:
                    "links": int(m.link_cells.shape[0])},
         "params": _jsonable(m.params),
         "provenance": _jsonable(m.provenance),
-        "stats": _jsonable(m.stats),
+        "stats": _jsonable(stats),
+        "terrain_preview": preview_meta,
         "arrays": {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in arrays.items()},
     }
     hb = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
@@ -151,6 +163,7 @@ def write_atomic(p: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o644)  # mkstemp makes 0600; a map is not a secret
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -230,6 +243,14 @@ def from_bytes(data: bytes, p: Path) -> StaMap:
                 or arrays["cell_layer"].shape[0] != n):
             raise _fail(p, "corrupt STA map (cell/layer counts disagree)")
         dom = tuple(float(v) for v in header["domain_m"])
+        preview = None
+        pm = header.get("terrain_preview")
+        if pm is not None:
+            pe = arrays["preview_elev"]
+            if pe.dtype != np.float32 or pe.ndim != 2:
+                raise _fail(p, "corrupt STA map (terrain preview is not a 2-D float32 grid)")
+            preview = TerrainPreview(pe, float(pm["x0_m"]), float(pm["y0_m"]),
+                                     float(pm["dx_m"]), float(pm["dy_m"]))
     except (KeyError, TypeError, ValueError, IndexError, shapely.errors.GEOSException) as exc:
         raise _fail(p, f"corrupt STA map ({type(exc).__name__}: {exc})") from None
     return StaMap(
@@ -241,6 +262,7 @@ def from_bytes(data: bytes, p: Path) -> StaMap:
         link_cells=arrays["link_cells"], link_overlap_m2=arrays["link_overlap_m2"],
         link_overlap=links, params=header.get("params", {}),
         provenance=header.get("provenance", {}), stats=header.get("stats", {}),
+        terrain_preview=preview,
     )
 
 

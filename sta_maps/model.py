@@ -87,6 +87,26 @@ class Layer:
 
 
 @dataclass(frozen=True)
+class TerrainPreview:
+    """A coarse copy of the DEM kept in the map for plots (hillshade): `elev_amsl_m` (ny, nx)
+    float32, NaN = nodata, post (i, j) at x = x0_m + j·dx_m, y = y0_m + i·dy_m (row 0 south).
+    Downsampled with the maximum, so it never shows terrain lower than it is."""
+
+    elev_amsl_m: np.ndarray
+    x0_m: float
+    y0_m: float
+    dx_m: float
+    dy_m: float
+
+    @property
+    def extent_m(self) -> tuple[float, float, float, float]:
+        """(left, right, bottom, top) pixel-edge extent for `imshow(origin="lower")`."""
+        ny, nx = self.elev_amsl_m.shape
+        return (self.x0_m - self.dx_m / 2, self.x0_m + (nx - 0.5) * self.dx_m,
+                self.y0_m - self.dy_m / 2, self.y0_m + (ny - 0.5) * self.dy_m)
+
+
+@dataclass(frozen=True)
 class StaMap:
     """A Synthetic Terrain Avoidance map (see the module docstring for the cell layout).
 
@@ -100,7 +120,8 @@ class StaMap:
     - `link_cells` (K, 2) global cell indices (cell of the lower layer first);
       `link_overlap_m2` (K,); `link_overlap` (K,) shapely polygons of the overlap.
     `domain` is the map's rectangle (xmin, ymin, xmax, ymax) in metres; `params` the build
-    parameters, `provenance` the DEM's name, sha256 and CRS, `stats` the build statistics.
+    parameters, `provenance` the DEM's name, sha256 and CRS, `stats` the build statistics,
+    `terrain_preview` an optional coarse DEM copy for plots (None for polygon worlds).
     """
 
     frame: Frame
@@ -120,6 +141,7 @@ class StaMap:
     params: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
+    terrain_preview: TerrainPreview | None = None
 
     @property
     def n_cells(self) -> int:

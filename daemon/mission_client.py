@@ -47,6 +47,10 @@ ITEM_TIMEOUT_S = 0.25
 MAX_RETRIES = 5
 
 MAV_MISSION_ACCEPTED = 0
+MAV_MISSION_INVALID_SEQUENCE = 13
+MAV_MISSION_DENIED = 14
+SOFT_ERROR_WAIT_S = 0.1
+MAX_REPLANS = 3
 
 
 class Sender(Protocol):
@@ -167,18 +171,6 @@ class Transfer:
         self.error = error
         self._deadline = float("inf")
 
-    def _on_ack(self, msg: Any, *, complete: bool) -> None:
-        if int(getattr(msg, "mission_type", 0)) != MAV_MISSION_TYPE_MISSION:
-            self._ignore()
-            return
-        self._ack_type = int(msg.type)
-        if msg.type != MAV_MISSION_ACCEPTED:
-            self._finish(TransferStatus.REJECTED, f"{self.name}: MISSION_ACK type {msg.type}")
-        elif complete:
-            self._finish(TransferStatus.DONE)
-        else:  # an ACCEPTED ack before all items went out is not a success
-            self._finish(TransferStatus.REJECTED, f"{self.name}: premature MISSION_ACK")
-
     def _start(self) -> None:
         raise NotImplementedError
 
@@ -238,8 +230,10 @@ class Download(Transfer):
             else:
                 self._request(len(self._items), progress=True)
         elif kind == "MISSION_ACK" and msg.type != MAV_MISSION_ACCEPTED:
+            # DENIED while the autopilot is still receiving an upload, or a stale ack: the
+            # timeout resends; only the retry budget ends a download
             self._ack_type = int(msg.type)
-            self._finish(TransferStatus.REJECTED, f"download: MISSION_ACK type {msg.type}")
+            self._ignore()
         else:
             self._ignore()
 
@@ -269,6 +263,7 @@ class _Write(Transfer):
         self._last = first + len(items) - 1
         self._highest_sent = first - 1
         self._last_msg: Any = None
+        self._error_ack: int | None = None
 
     def _open(self) -> Any:
         raise NotImplementedError
@@ -278,27 +273,63 @@ class _Write(Transfer):
         self._send(self._last_msg)
 
     def _resend(self) -> None:
+        if self._error_ack is not None:
+            # the autopilot answered an error and went idle (or it was a stale ack):
+            # start the write again from its opening message
+            self._highest_sent = self._first - 1
+            self._last_msg = self._open()
         self._send(self._last_msg)
 
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
-        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if int(getattr(msg, "mission_type", 0)) != MAV_MISSION_TYPE_MISSION:
-                self._ignore()
-                return
+        if int(getattr(msg, "mission_type", 0)) != MAV_MISSION_TYPE_MISSION:
+            self._ignore()
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             seq = int(msg.seq)
             if not self._first <= seq <= self._last or seq > self._highest_sent + 1:
                 self._ignore()  # outside our range or skipping ahead: never invent items
                 return
             progress = seq > self._highest_sent
+            if progress:
+                self._error_ack = None
             self._highest_sent = max(self._highest_sent, seq)
             self._last_msg = self._items[seq - self._first].to_message(
                 _ENCODER, self.target_system, self.target_component)
             self._send(self._last_msg, progress=progress)
         elif kind == "MISSION_ACK":
-            self._on_ack(msg, complete=self._highest_sent == self._last)
+            self._on_write_ack(int(msg.type))
         else:
             self._ignore()
+
+    def _on_write_ack(self, ack_type: int) -> None:
+        """ACKs carry no transfer id: a late duplicate of an earlier one must not end this
+        transfer. ACCEPTED counts only once every item went out; INVALID_SEQUENCE is
+        informational (the autopilot goes on); any other error is believed only if the
+        autopilot then stays silent for `SOFT_ERROR_WAIT_S`, and the write restarts
+        (within the retry budget)."""
+        self._ack_type = ack_type
+        if ack_type == MAV_MISSION_ACCEPTED:
+            if self._highest_sent == self._last:
+                self._finish(TransferStatus.DONE)
+            else:
+                self._ignore()
+        elif ack_type == MAV_MISSION_INVALID_SEQUENCE:
+            self._ignore()
+        elif ack_type == MAV_MISSION_DENIED:
+            # busy with an upload — most likely our own earlier attempt, whose requests
+            # will come: wait the normal timeout, answering them
+            self._error_ack = ack_type
+        else:
+            self._error_ack = ack_type
+            self._deadline = min(self._deadline, self._clock() + SOFT_ERROR_WAIT_S)
+
+    def poll(self) -> None:
+        if self.status is TransferStatus.RUNNING and self._error_ack is not None and \
+                self._retries_left <= 0 and self._clock() >= self._deadline:
+            self._finish(TransferStatus.REJECTED, f"{self.name}: MISSION_ACK type "
+                         f"{self._error_ack}")
+            return
+        super().poll()
 
 
 class Upload(_Write):
@@ -359,6 +390,42 @@ class SetCurrent(Transfer):
             self._ignore()
 
 
+class ReadItems(Transfer):
+    """Read some items with MISSION_REQUEST_INT outside a download (a spot check)."""
+
+    name = "read_items"
+
+    def __init__(self, sender: Sender, clock: Clock, seqs: Sequence[int], **kw: Any) -> None:
+        kw.setdefault("timeout_s", ITEM_TIMEOUT_S)
+        super().__init__(sender, clock, **kw)
+        if not seqs:
+            raise ValueError("read_items: no seqs")
+        self._seqs = tuple(seqs)
+        self.items: list[MissionItem] = []
+
+    def _start(self) -> None:
+        self._request(progress=False)
+
+    def _request(self, *, progress: bool) -> None:
+        self._send(mavlink.MAVLink_mission_request_int_message(
+            self.target_system, self.target_component, self._seqs[len(self.items)],
+            MAV_MISSION_TYPE_MISSION), progress=progress)
+
+    def _resend(self) -> None:
+        self._request(progress=False)
+
+    def _on_message(self, msg: Any) -> None:
+        if msg.get_type() in ("MISSION_ITEM_INT", "MISSION_ITEM") and \
+                int(msg.seq) == self._seqs[len(self.items)]:
+            self.items.append(MissionItem.from_message(msg))
+            if len(self.items) == len(self._seqs):
+                self._finish(TransferStatus.DONE)
+            else:
+                self._request(progress=True)
+        else:
+            self._ignore()
+
+
 _ENCODER = mavlink.MAVLink(None)
 
 
@@ -382,7 +449,25 @@ class UploadAll:
     purpose: str
 
 
-Operation = WriteItems | UploadAll
+@dataclass(frozen=True)
+class CheckItems:
+    """Read these items back and require them equal (the guard must be in place before
+    anything behind it is written: a stale duplicate ACK must not stand for it)."""
+
+    items: Mission
+    purpose: str
+
+
+@dataclass(frozen=True)
+class RestartCurrent:
+    """MISSION_SET_CURRENT(current) if the aircraft flies an item in [first, guard)."""
+
+    first: int
+    guard: int
+    purpose: str
+
+
+Operation = WriteItems | UploadAll | CheckItems | RestartCurrent
 
 
 def guard_item(mission: Sequence[MissionItem], seq: int) -> MissionItem:
@@ -403,38 +488,46 @@ def guard_item(mission: Sequence[MissionItem], seq: int) -> MissionItem:
 def plan_transition(actual: Mission, target: Mission, current_seq: int) -> list[Operation]:
     """Operations that take the autopilot from `actual` to `target` through flyable states.
 
-    `current_seq` is the item the aircraft flies now; g = max(first differing item, current)
-    is the guard index, so the current item is never changed except by the guard itself.
-    1. write `guard_item` at g (one item: atomic; appends if g == len(actual));
+    `current_seq` (c) is the item the aircraft flies now. ArduPilot flies a copy of the
+    current item (replacing it has no effect until it is restarted), so the guard goes at
+    g = max(first differing item, c + 1), never on the current item:
+    1. write `guard_item` at g (one item: atomic; appends if g == len(actual)), read it back;
     2. write the rest behind the guard: with an unchanged length, partial writes of the
-       already-flown items that differ and of target[g+1:]; else one full upload of
-       target[:g] (identical or already flown), the guard, target[g+1:] — MISSION_COUNT's
-       truncation then never reaches the guard;
-    3. write target[g] over the guard (one item: atomic).
+       differing items before g and of target[g+1:]; else one full upload of target[:g],
+       the guard and target[g+1:] — MISSION_COUNT's truncation then never reaches the guard;
+    3. if the current item itself changed, restart it (MISSION_SET_CURRENT): the aircraft
+       now flies the new item, and the guard still closes what follows;
+    4. write target[g] over the guard (one item: atomic).
     A target that is a prefix of `actual` is a truncation: one full upload of identical items.
     """
     if not target:
         raise ValueError("target mission is empty (item 0 is home)")
-    if current_seq >= len(target):
-        raise ValueError(f"target has {len(target)} items; it must keep the current item "
-                         f"{current_seq}")
     if missions_equal(actual, target):
         return []
     prefix = common_prefix_len(actual, target)
     if prefix == len(target):
+        if current_seq >= len(target):
+            raise ValueError(f"target has {len(target)} items; it must keep the current "
+                             f"item {current_seq}")
         return [UploadAll(target, "truncate to the new length")]
-    g = max(prefix, current_seq, 1)
+    g = max(prefix, current_seq + 1, 1)
+    if g >= len(target):
+        raise ValueError(f"target has {len(target)} items and changes item {prefix}; it must "
+                         f"continue past the current item {current_seq}")
     guard = guard_item(target, g)
-    ops: list[Operation] = [WriteItems((guard,), f"guard at {g}")]
+    ops: list[Operation] = [WriteItems((guard,), f"guard at {g}"),
+                            CheckItems((guard,), f"guard at {g} read back")]
     tail = target[g + 1:]
     if len(target) == len(actual):
         if prefix < g:
-            ops.append(WriteItems(target[prefix:g], f"flown items {prefix}..{g - 1}"))
+            ops.append(WriteItems(target[prefix:g], f"items {prefix}..{g - 1} before the guard"))
         if tail:
             ops.append(WriteItems(tail, f"tail {g + 1}..{len(target) - 1}"))
     else:
         ops.append(UploadAll((*target[:g], guard, *tail),
                              f"count {len(target)}, tail {g + 1}.. behind the guard"))
+    if prefix <= current_seq:
+        ops.append(RestartCurrent(prefix, g, "restart the changed current item"))
     ops.append(WriteItems((target[g],), f"replace guard at {g}"))
     return ops
 
@@ -504,6 +597,8 @@ class MissionRevision:
         self._guard_seq: int | None = None
         self._guards: dict[int, MissionItem] = {}
         self._verified: Mission = ()
+        self._checking: Mission = ()
+        self._replans = 0
         self._log: list[str] = []
         self.phase = RevisionPhase.READ
         self.report: RevisionReport | None = None
@@ -566,6 +661,16 @@ class MissionRevision:
         op = self._ops.pop(0)
         if isinstance(op, WriteItems):
             self._run(PartialWrite(self._sender, self._clock, op.items, **self._kw))
+        elif isinstance(op, RestartCurrent):
+            cur = self._current_seq()
+            if op.first <= cur < op.guard:
+                self._run(SetCurrent(self._sender, self._clock, cur, **self._kw))
+            else:
+                self._next_op()
+        elif isinstance(op, CheckItems):
+            self._checking = op.items
+            self._run(ReadItems(self._sender, self._clock, [it.seq for it in op.items],
+                                **self._kw))
         else:
             self._run(Upload(self._sender, self._clock, op.mission, **self._kw))
 
@@ -585,9 +690,32 @@ class MissionRevision:
         phase = self.phase
         if phase is RevisionPhase.READ:
             assert isinstance(t, Download) and t.mission is not None
-            self.last_good = t.mission
+            if self._replans == 0:
+                self.last_good = t.mission
+            if t.mission:  # item 0 is home: the autopilot's own, never ours
+                self.target = (t.mission[0], *self.target[1:])
             self._plan_and_apply(t.mission, self.target, RevisionPhase.APPLY)
         elif phase in (RevisionPhase.APPLY, RevisionPhase.RESTORE_APPLY):
+            if isinstance(t, ReadItems) and tuple(t.items) != self._checking:
+                self._note(f"check failed: read {t.items}")
+                if phase is RevisionPhase.APPLY:
+                    self._failure = "guard not in place after its write"
+                    self._restore(None)
+                else:
+                    self._finish_unrestored(None, "guard not in place during restore")
+                return
+            if isinstance(t, ReadItems) and self._current_seq() >= self._checking[0].seq:
+                # the aircraft reached the guard's index before the guard was stored, so it
+                # flies the old item there: plan again from a fresh read, one item further
+                self._replans += 1
+                self._note(f"aircraft at {self._current_seq()} passed the guard; replanning")
+                if self._replans > MAX_REPLANS:
+                    self._failure = "the aircraft kept passing the guard"
+                    self._finish_unrestored(None, self._failure)
+                else:
+                    self._begin_download(RevisionPhase.READ if phase is RevisionPhase.APPLY
+                                         else RevisionPhase.RESTORE_READ)
+                return
             self._next_op()
         elif phase is RevisionPhase.VERIFY:
             assert isinstance(t, Download)

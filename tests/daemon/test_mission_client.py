@@ -15,8 +15,10 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from daemon.mission_client import (
+    CheckItems,
     Download,
     PartialWrite,
+    RestartCurrent,
     SetCurrent,
     TransferStatus,
     Upload,
@@ -27,6 +29,7 @@ from daemon.mission_client import (
 from daemon.mission_items import (
     MAV_CMD_NAV_LOITER_UNLIM,
     MissionItem,
+    common_prefix_len,
     make_mission,
 )
 from tests.daemon._mav import FakeClock, Recorder, Wire
@@ -77,16 +80,33 @@ def test_upload_resends_an_item_requested_again_but_never_skips_ahead() -> None:
     up.handle(wire(mavlink.MAVLink_mission_request_int_message(255, 190, 0)))  # duplicate
     up.handle(wire(mavlink.MAVLink_mission_request_int_message(255, 190, 2)))  # skip
     assert [m.seq for m in tx.sent[1:]] == [0, 0]
-    up.handle(wire(mavlink.MAVLink_mission_ack_message(255, 190, 0)))  # premature accept
-    assert up.status is TransferStatus.REJECTED
+    up.handle(wire(mavlink.MAVLink_mission_ack_message(255, 190, 0)))  # stale accept
+    assert up.status is TransferStatus.RUNNING
 
 
-def test_upload_reports_an_error_ack() -> None:
+def test_upload_believes_an_error_ack_only_when_it_repeats() -> None:
     clock, tx, wire = FakeClock(), Recorder(), Wire()
     up = Upload(tx, clock, mission(2), **KW)
     up.start()
-    up.handle(wire(mavlink.MAVLink_mission_ack_message(255, 190, 4)))  # NO_SPACE
+    for _ in range(7):
+        up.handle(wire(mavlink.MAVLink_mission_ack_message(255, 190, 4)))  # NO_SPACE
+        clock.advance(0.11)
+        up.poll()
     assert up.status is TransferStatus.REJECTED and "4" in up.error
+    assert tx.types().count("MISSION_COUNT") == 6
+
+
+def test_a_stale_error_ack_does_not_end_an_upload_that_progresses() -> None:
+    clock, tx, wire = FakeClock(), Recorder(), Wire()
+    up = Upload(tx, clock, mission(2), **KW)
+    up.start()
+    up.handle(wire(mavlink.MAVLink_mission_ack_message(255, 190, 1)))  # late ERROR
+    up.handle(wire(mavlink.MAVLink_mission_request_int_message(255, 190, 0)))
+    clock.advance(0.2)
+    up.poll()
+    up.handle(wire(mavlink.MAVLink_mission_request_int_message(255, 190, 1)))
+    up.handle(wire(mavlink.MAVLink_mission_ack_message(255, 190, 0)))
+    assert up.status is TransferStatus.DONE and tx.types().count("MISSION_COUNT") == 1
 
 
 def test_messages_from_other_systems_are_ignored() -> None:
@@ -177,6 +197,11 @@ def _replay(old, new, current: int) -> list[MissionItem]:
     stored = list(old)
     ops = plan_transition(old, new, current)
     for op in ops:
+        if isinstance(op, CheckItems):
+            assert all(stored[it.seq] == it for it in op.items)
+            continue
+        if isinstance(op, RestartCurrent):
+            continue
         if isinstance(op, UploadAll):
             del stored[len(op.mission):]  # MISSION_COUNT truncates at once
             writes = op.mission
@@ -207,6 +232,8 @@ def revisions(draw):
     old = mission(n_old)
     new = _random_mission(draw, draw(st.integers(2, 14)), old)
     current = draw(st.integers(1, min(len(old), len(new)) - 1))
+    if common_prefix_len(old, new) <= current and len(new) <= current + 1:
+        new = make_mission([*new, wp(len(new), 0.05)])
     return old, new, current
 
 
@@ -229,3 +256,5 @@ def test_plan_is_empty_when_nothing_changes_and_rejects_a_cut_current_item() -> 
     assert plan_transition(mission(5), mission(5), 2) == []
     with pytest.raises(ValueError, match="current item"):
         plan_transition(mission(6), mission(3), 4)
+    with pytest.raises(ValueError, match="continue past"):
+        plan_transition(mission(6), make_mission([*mission(3), wp(9, 0.1)]), 3)

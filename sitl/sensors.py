@@ -1,0 +1,214 @@
+"""Simulated sensors: the source's detection sheet and an ADS-B receiver (pure functions).
+
+Detection sheet (dissertation V-3-6, Figure 56): a 210° field of view centred on the nose,
+±15° in elevation and a 0.5 nm (926 m) range. Here the sheet is heading-stabilised (azimuth
+from the heading, elevation from the horizontal, as on a gimballed radar), so a banked turn
+does not sweep it into the ground. Inside it the sensor reports, per hidden obstacle, the
+obstacle's closest surface point and up to `max_points_per_obstacle` more wall points that
+face the aircraft (each obstacle is its own occluder; obstacles do not hide one another), and
+optionally terrain points where a fan of rays first meets the raw DEM. Points are encoded as
+OBSTACLE_DISTANCE_3D records (`sitl.contacts.ObstacleContact`) in MAV_FRAME_BODY_FRD using
+the full attitude at the scan instant (the receiver rotates them back with ATTITUDE).
+`obstacle_id` is the obstacle's id (≥ 1); terrain points carry `TERRAIN_OBSTACLE_ID`.
+
+Intruders are reported as ADS-B (`sitl.contacts.AdsbContact`) within `adsb_range_m`,
+regardless of the sheet (ADS-B is cooperative). Noise is Gaussian, drawn from a generator
+the caller owns (its own seed), so a seeded run repeats exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.contacts import AdsbContact, ContactFrame, ObstacleContact, RangeSensorType
+from sitl.world import Intruder, LocalFrame, Obstacle, TerrainTruth
+
+NAUTICAL_MILE_M = 1852.0
+TERRAIN_OBSTACLE_ID = 0
+
+
+@dataclass(frozen=True)
+class DetectionSheet:
+    """The sensed volume (V-3-6 defaults)."""
+
+    fov_rad: float = math.radians(210.0)
+    elevation_half_rad: float = math.radians(15.0)
+    range_m: float = 0.5 * NAUTICAL_MILE_M
+    min_range_m: float = 1.0
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """1-σ Gaussian noise; zero means exact."""
+
+    range_sigma_m: float = 0.0
+    bearing_sigma_rad: float = 0.0
+    elevation_sigma_rad: float = 0.0
+    adsb_position_sigma_m: float = 0.0
+    adsb_velocity_sigma_mps: float = 0.0
+
+
+@dataclass(frozen=True)
+class OwnPose:
+    """The sensing aircraft at the scan instant (local ENU metres, attitude radians)."""
+
+    time_s: float
+    x_m: float
+    y_m: float
+    alt_amsl_m: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
+class SurfaceSamples:
+    """Wall points of all obstacles, built once: points (N, 3), normals (N, 2), owner (N,)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    owner: np.ndarray
+
+    @classmethod
+    def build(cls, obstacles: Sequence[Obstacle], spacing_m: float = 10.0) -> SurfaceSamples:
+        pts, nrm, own = [np.zeros((0, 3))], [np.zeros((0, 2))], [np.zeros(0, np.int64)]
+        for k, obs in enumerate(obstacles):
+            p, n = obs.surface_samples(spacing_m)
+            pts.append(p)
+            nrm.append(n)
+            own.append(np.full(len(p), k, np.int64))
+        return cls(np.concatenate(pts), np.concatenate(nrm), np.concatenate(own))
+
+
+def ned_to_body_frd(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """Rotation matrix C_bn (3×3): body FRD = C_bn @ NED (yaw-pitch-roll, aerospace order)."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([
+        [cp * cy, cp * sy, -sp],
+        [sr * sp * cy - cr * sy, sr * sp * sy + cr * cy, sr * cp],
+        [cr * sp * cy + sr * sy, cr * sp * sy - sr * cy, cr * cp],
+    ])
+
+
+def in_sheet(pose: OwnPose, rel_enu: np.ndarray, sheet: DetectionSheet) -> np.ndarray:
+    """Boolean mask of relative ENU vectors (N, 3) that lie inside the detection sheet."""
+    e, n, u = rel_enu[:, 0], rel_enu[:, 1], rel_enu[:, 2]
+    horiz = np.hypot(e, n)
+    rng = np.hypot(horiz, u)
+    az = (np.arctan2(e, n) - pose.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+    el = np.arctan2(u, horiz)
+    return ((rng <= sheet.range_m) & (rng >= sheet.min_range_m)
+            & (np.abs(az) <= 0.5 * sheet.fov_rad) & (np.abs(el) <= sheet.elevation_half_rad))
+
+
+def _noisy(rel_enu: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -> np.ndarray:
+    if not (noise.range_sigma_m or noise.bearing_sigma_rad or noise.elevation_sigma_rad):
+        return rel_enu
+    e, n, u = rel_enu[:, 0], rel_enu[:, 1], rel_enu[:, 2]
+    horiz = np.hypot(e, n)
+    r = np.hypot(horiz, u) + rng.normal(0.0, noise.range_sigma_m or 0.0, len(e))
+    az = np.arctan2(e, n) + rng.normal(0.0, noise.bearing_sigma_rad or 0.0, len(e))
+    el = np.arctan2(u, horiz) + rng.normal(0.0, noise.elevation_sigma_rad or 0.0, len(e))
+    r = np.maximum(r, 0.0)
+    return np.c_[r * np.cos(el) * np.sin(az), r * np.cos(el) * np.cos(az), r * np.sin(el)]
+
+
+def _to_contacts(pose: OwnPose, rel_enu: np.ndarray, ids: np.ndarray, sheet: DetectionSheet
+                 ) -> list[ObstacleContact]:
+    if len(rel_enu) == 0:
+        return []
+    ned = np.c_[rel_enu[:, 1], rel_enu[:, 0], -rel_enu[:, 2]]
+    frd = ned @ ned_to_body_frd(pose.roll_rad, pose.pitch_rad, pose.yaw_rad).T
+    t_ms = max(0, round(pose.time_s * 1000.0))
+    return [ObstacleContact(t_ms, int(i), float(v[0]), float(v[1]), float(v[2]),
+                            ContactFrame.BODY_FRD, RangeSensorType.RADAR, sheet.min_range_m,
+                            sheet.range_m) for v, i in zip(frd, ids, strict=True)]
+
+
+def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: SurfaceSamples,
+                    sheet: DetectionSheet, noise: SensorNoise, rng: np.random.Generator,
+                    *, max_points_per_obstacle: int = 8) -> list[ObstacleContact]:
+    """Contacts with hidden obstacles inside the sheet (closest point first, per obstacle)."""
+    own = np.array([pose.x_m, pose.y_m, pose.alt_amsl_m])
+    rels: list[np.ndarray] = []
+    ids: list[int] = []
+    if len(surfaces.points):
+        rel = surfaces.points - own
+        facing = np.einsum("ij,ij->i", surfaces.normals, -rel[:, :2]) > 0.0
+        mask = facing & in_sheet(pose, rel, sheet)
+    for k, obs in enumerate(obstacles):
+        if obs.signed_distance_at(*own) > sheet.range_m:
+            continue
+        cx, cy, cz = obs.closest_point_m(*own)
+        closest = np.array([[cx - own[0], cy - own[1], cz - own[2]]])
+        chosen = [closest] if in_sheet(pose, closest, sheet)[0] else []
+        if max_points_per_obstacle > 0 and len(surfaces.points):
+            sel = np.flatnonzero(mask & (surfaces.owner == k))
+            if len(sel):
+                d = np.einsum("ij,ij->i", rel[sel], rel[sel])
+                sel = sel[np.argsort(d, kind="stable")[:max_points_per_obstacle]]
+                chosen.append(rel[sel])
+        if chosen:
+            block = np.concatenate(chosen)
+            rels.append(block)
+            ids.extend([obs.obstacle_id] * len(block))
+    if not rels:
+        return []
+    return _to_contacts(pose, _noisy(np.concatenate(rels), noise, rng), np.asarray(ids), sheet)
+
+
+def sense_terrain(pose: OwnPose, terrain: TerrainTruth, sheet: DetectionSheet,
+                  noise: SensorNoise, rng: np.random.Generator, *, azimuths: int = 15,
+                  elevations: int = 3, step_m: float = 15.0) -> list[ObstacleContact]:
+    """First terrain hit of each ray of a fan spanning the sheet (ray marching, vectorised)."""
+    az = pose.yaw_rad + np.linspace(-0.5, 0.5, azimuths) * sheet.fov_rad
+    el = np.linspace(-1.0, 1.0, elevations) * sheet.elevation_half_rad
+    a, e = np.meshgrid(az, el)
+    dirs = np.c_[(np.cos(e) * np.sin(a)).ravel(), (np.cos(e) * np.cos(a)).ravel(),
+                 np.sin(e).ravel()]
+    s = np.arange(1, math.floor(sheet.range_m / step_m) + 1) * step_m
+    pts = dirs[:, None, :] * s[None, :, None]
+    x = pose.x_m + pts[..., 0]
+    y = pose.y_m + pts[..., 1]
+    z = pose.alt_amsl_m + pts[..., 2]
+    h = terrain.height_amsl_m(x.ravel(), y.ravel()).reshape(x.shape)
+    below = np.nan_to_num(z - h, nan=1.0) <= 0.0
+    hit = below.any(axis=1)
+    if not hit.any():
+        return []
+    first = np.argmax(below, axis=1)[hit]
+    rel = pts[hit, first, :]
+    ids = np.full(len(rel), TERRAIN_OBSTACLE_ID)
+    return _to_contacts(pose, _noisy(rel, noise, rng), ids, sheet)
+
+
+def sense_intruders(pose: OwnPose, intruders: Sequence[Intruder], frame: LocalFrame,
+                    noise: SensorNoise, rng: np.random.Generator, *,
+                    adsb_range_m: float = 20_000.0) -> list[AdsbContact]:
+    """ADS-B reports of the active intruders within `adsb_range_m` of the aircraft."""
+    out: list[AdsbContact] = []
+    for intr in intruders:
+        if not intr.active(pose.time_s):
+            continue
+        (x, y, z), (ve, vn, vu) = intr.state_at(pose.time_s)
+        if math.dist((x, y, z), (pose.x_m, pose.y_m, pose.alt_amsl_m)) > adsb_range_m:
+            continue
+        if noise.adsb_position_sigma_m:
+            dx, dy, dz = rng.normal(0.0, noise.adsb_position_sigma_m, 3)
+            x, y, z = x + dx, y + dy, z + dz
+        if noise.adsb_velocity_sigma_mps:
+            de, dn, du = rng.normal(0.0, noise.adsb_velocity_sigma_mps, 3)
+            ve, vn, vu = ve + de, vn + dn, vu + du
+        lat, lon = frame.latlon_scalar(x, y)
+        out.append(AdsbContact(
+            icao_address=intr.icao_address, lat_deg=lat, lon_deg=lon, alt_amsl_m=z,
+            heading_deg=math.degrees(math.atan2(ve, vn)) % 360.0,
+            horizontal_speed_mps=math.hypot(ve, vn), vertical_speed_up_mps=vu,
+            callsign=intr.callsign))
+    return out

@@ -31,8 +31,12 @@ from dataclasses import dataclass
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
-_EPS = 1e-6  # normalised tolerance of the closed form (same role as OMPL's DUBINS_EPS)
-_ZERO = -1e-7
+# Angles within _SNAP rad of a full turn count as no turn, and poses closer than _EPS (in
+# radii and radians) as identical. OMPL uses 5e-7 and 1e-6, which leaves end-pose errors of
+# ~5e-7 × the straight length; these keep them at rounding level.
+_EPS = 1e-10
+_SNAP = 1e-10
+_ZERO = -1e-10
 _COINCIDENT = 1e-12  # start and goal circles of LSL/RSR are one circle below this (× (1+d))
 _BATCH_CHUNK = 32768  # pose pairs per vectorised chunk: keeps the temporaries in cache
 
@@ -266,7 +270,7 @@ def _mod2pi(x: float) -> float:
     if _ZERO < x < 0.0:
         return 0.0
     xm = x - TWO_PI * math.floor(x / TWO_PI)
-    return 0.0 if TWO_PI - xm < 0.5 * _EPS else xm
+    return 0.0 if TWO_PI - xm < _SNAP else xm
 
 
 def _normalise(start: Sequence[float], goal: Sequence[float],
@@ -386,7 +390,7 @@ def shortest(start: Sequence[float], goal: Sequence[float], radius_m: float) -> 
 
 def _mod2pi_np(x: np.ndarray) -> np.ndarray:
     xm = np.mod(x, TWO_PI)
-    xm[(TWO_PI - xm < 0.5 * _EPS) | ((x < 0.0) & (x > _ZERO))] = 0.0
+    xm[(TWO_PI - xm < _SNAP) | ((x < 0.0) & (x > _ZERO))] = 0.0
     return xm
 
 

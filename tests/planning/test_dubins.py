@@ -49,13 +49,13 @@ def reference_lengths(s: tuple[float, float, float], g: tuple[float, float, floa
                 u = math.atan2(dvec[1], dvec[0]) if dist > 0 else s[2]
                 straight = dist
             else:
-                if dist < 2 * r:
+                if dist < 2 * r * (1.0 - 1e-9):  # tolerance: existence at the boundary
                     continue
-                u = math.atan2(dvec[1], dvec[0]) + k1 * math.asin(2 * r / dist)
-                straight = math.sqrt(dist * dist - 4 * r * r)
+                u = math.atan2(dvec[1], dvec[0]) + k1 * math.asin(min(2 * r / dist, 1.0))
+                straight = math.sqrt(max(dist * dist - 4 * r * r, 0.0))
             cands.append(r * _m(k1 * (u - s[2])) + straight + r * _m(k3 * (g[2] - u)))
         else:
-            if dist > 4 * r or dist == 0.0:
+            if dist > 4 * r * (1.0 + 1e-9) or dist == 0.0:
                 continue
             mid = 0.5 * (c1 + c3)
             h = math.sqrt(max(4 * r * r - (dist / 2) ** 2, 0.0))
@@ -74,9 +74,10 @@ def reference_lengths(s: tuple[float, float, float], g: tuple[float, float, floa
 
 
 def _near_identical(s, g, r) -> bool:
-    """Within the closed form's 1e-6 tolerance of the same pose: it answers 0, like OMPL."""
-    return math.hypot(g[0] - s[0], g[1] - s[1]) < 1e-5 * r and abs(
-        D.wrap_angle_rad(g[2] - s[2])) < 1e-5
+    """Within 1e-6 R and 1e-6 rad of the same pose: ill-conditioned, the shortest length jumps
+    between ~0 and ~2πR with the last digits (every word is then at an existence boundary)."""
+    return math.hypot(g[0] - s[0], g[1] - s[1]) < 1e-6 * r and abs(
+        D.wrap_angle_rad(g[2] - s[2])) < 1e-6
 
 
 def _pose_err(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
@@ -88,12 +89,11 @@ def _pose_err(a: tuple[float, float, float], b: tuple[float, float, float]) -> f
 def test_shortest_ends_at_the_goal_pose(s, g, r) -> None:
     assume(not _near_identical(s, g, r))
     path = D.shortest(s, g, r)
-    # The closed form snaps angles within 5e-7 rad of a full turn to zero (as OMPL does), so
-    # the end is exact to ~1e-6 R, not to rounding.
-    assert _pose_err(path.end_pose, g) < 1e-6 * max(1.0, r)
+    tol = 1e-8 * (r + path.length_m)
+    assert _pose_err(path.end_pose, g) < tol
     samples = path.sample(r / 7.0)
     assert _pose_err(tuple(samples[0]), s) < 1e-9
-    assert _pose_err(tuple(samples[-1]), g) < 1e-6 * max(1.0, r)
+    assert _pose_err(tuple(samples[-1]), g) < tol
 
 
 @FAST
@@ -150,10 +150,15 @@ def test_every_word_matches_the_independent_geometry(s, g, r) -> None:
     ours = D.all_paths(s, g, r)
     ref = reference_lengths(s, g, r)
     for word, path in ours.items():
-        assert _pose_err(path.end_pose, g) < 1e-6 * max(1.0, r), word
+        assert _pose_err(path.end_pose, g) < 1e-8 * (r + path.length_m), word
         cands = ref.get(word.name)
         assert cands is not None, f"{word.name} exists here but not in the reference"
-        assert min(abs(path.length_m - c) for c in cands) < 1e-6 * max(1.0, r), word
+        err = min(abs(path.length_m - c) for c in cands)
+        sweeps = [x / r for x in (path.segment_lengths_m[0], path.segment_lengths_m[2])]
+        if err > 1e-6 * max(1.0, r) and min(sweeps) < 1e-8:
+            # At the snapping threshold an arc of 2π − ε and one of 0 are both right.
+            err = min(abs(abs(path.length_m - c) - 2 * math.pi * r) for c in cands)
+        assert err < 1e-6 * max(1.0, r), word
     for name in ("LSL", "RSR", "LSR", "RSL"):  # CSC words exist iff the geometry allows them
         if name in ref and min(ref[name]) > 0:
             assert D.Word[name] in ours, name
@@ -279,7 +284,14 @@ def test_unequal_radii_reduce_to_equal_radii(s, g, r) -> None:
             other = u or e
             assert other is None or other.segment_lengths_m[1] < 1e-4 * r, word
             continue
-        assert u.length_m == pytest.approx(e.length_m, rel=1e-9, abs=1e-9), word
+        if abs(u.length_m - e.length_m) > 1e-9 * max(1.0, e.length_m):
+            # Only a full-turn ambiguity is allowed, where an arc is within the closed form's
+            # snapping tolerance of zero (both are right to 1e-6 R).
+            sweeps = [a / r for p in (u, e) for a in (p.segment_lengths_m[0],
+                                                      p.segment_lengths_m[2])]
+            turns = abs(u.length_m - e.length_m) / (2 * math.pi * r)
+            assert abs(turns - round(turns)) < 1e-6 and min(sweeps) < 1e-5, word
+            continue
         np.testing.assert_allclose(u.segment_lengths_m, e.segment_lengths_m, atol=1e-7 * r)
 
 

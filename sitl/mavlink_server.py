@@ -45,7 +45,6 @@ from sitl.mission_protocol import (
     RequestListIn,
     SendAck,
     SendCount,
-    SendItem,
     SendRequest,
     WritePartialListIn,
 )
@@ -337,29 +336,7 @@ class MavlinkServer:
             self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
 
     def _send_action(self, action: Action) -> None:
-        t = action.target
-        mav = self._mav
-        if isinstance(action, SendRequest):
-            self._out(mav.mission_request_int_encode(t.system_id, t.component_id, action.seq,
-                                                     action.mission_type))
-        elif isinstance(action, SendAck):
-            self._out(mav.mission_ack_encode(t.system_id, t.component_id, int(action.result),
-                                             action.mission_type))
-        elif isinstance(action, SendCount):
-            self._out(mav.mission_count_encode(t.system_id, t.component_id, action.count,
-                                               action.mission_type))
-        elif isinstance(action, SendItem):
-            it = action.item
-            if action.legacy:
-                self._out(mav.mission_item_encode(
-                    t.system_id, t.component_id, it.seq, it.frame, it.command, it.current,
-                    it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                    it.x / 1e7, it.y / 1e7, it.z, it.mission_type))
-            else:
-                self._out(mav.mission_item_int_encode(
-                    t.system_id, t.component_id, it.seq, it.frame, it.command, it.current,
-                    it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                    it.x, it.y, it.z, it.mission_type))
+        self._out(encode_mission_action(self._mav, action))
 
     def _encode(self, msg_id: Msg) -> Any | None:
         """Build one telemetry message from the core's state (None if unknown)."""
@@ -468,7 +445,7 @@ class MavlinkServer:
             return
         if not self._for_us(msg):
             return
-        event = _mission_event(kind, msg)
+        event = mission_event(msg)
         if event is not None:
             self._protocol.handle(event, sender)
             return
@@ -641,8 +618,33 @@ def _param_name(raw: Any) -> str:
     return str(raw).split("\x00", 1)[0]
 
 
-def _mission_event(kind: str, msg: Any) -> Event | None:
+def encode_mission_action(mav: Any, action: Action) -> Any:
+    """Build the pymavlink message for one mission protocol action (`mav`: a MAVLink object)."""
+    t = action.target
+    if isinstance(action, SendRequest):
+        return mav.mission_request_int_encode(t.system_id, t.component_id, action.seq,
+                                              action.mission_type)
+    if isinstance(action, SendAck):
+        return mav.mission_ack_encode(t.system_id, t.component_id, int(action.result),
+                                      action.mission_type)
+    if isinstance(action, SendCount):
+        return mav.mission_count_encode(t.system_id, t.component_id, action.count,
+                                        action.mission_type)
+    it = action.item
+    if action.legacy:
+        return mav.mission_item_encode(
+            t.system_id, t.component_id, it.seq, it.frame, it.command, it.current,
+            it.autocontinue, it.param1, it.param2, it.param3, it.param4,
+            it.x / 1e7, it.y / 1e7, it.z, it.mission_type)
+    return mav.mission_item_int_encode(
+        t.system_id, t.component_id, it.seq, it.frame, it.command, it.current,
+        it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z,
+        it.mission_type)
+
+
+def mission_event(msg: Any) -> Event | None:
     """Turn a pymavlink mission message into a mission protocol event (None if not one)."""
+    kind = msg.get_type()
     mission_type = int(getattr(msg, "mission_type", 0) or 0)
     if kind == "MISSION_COUNT":
         return CountIn(int(msg.count), mission_type)

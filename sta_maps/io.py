@@ -160,7 +160,10 @@ def write_atomic(p: Path, data: bytes) -> None:
     directory = p.parent
     if not directory.is_dir():
         raise InputFileError(f"{p}: directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise InputFileError(f"{p}: cannot write in {directory} ({exc.strerror})") from None
     try:
         with os.fdopen(fd, "wb") as f:
             os.fchmod(f.fileno(), 0o644)  # mkstemp makes 0600; a map is not a secret
@@ -168,9 +171,11 @@ def write_atomic(p: Path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, p)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise InputFileError(f"{p}: cannot write ({exc.strerror})") from None
         raise
 
 

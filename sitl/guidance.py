@@ -163,6 +163,11 @@ class Guidance:
     def cruise_speed_mps(self) -> float:
         return self._speed_mps
 
+    def set_cruise_speed(self, airspeed_mps: float) -> None:
+        """AIRSPEED_CRUISE / DO_CHANGE_SPEED: the airspeed demand, within the airframe's."""
+        af = self.airframe
+        self._speed_mps = min(max(airspeed_mps, af.airspeed_min_mps), af.airspeed_max_mps)
+
     # -- geometry helpers ------------------------------------------------------------------
     def _l1_dist(self, gs: float) -> float:
         p = self.params
@@ -207,9 +212,7 @@ class Guidance:
             if item.command < NAV_CMD_MAX and item.command in {c.value for c in Cmd}:
                 break
             if item.command == Cmd.DO_CHANGE_SPEED and item.param2 > 0:
-                af = self.airframe
-                self._speed_mps = min(max(item.param2, af.airspeed_min_mps),
-                                      af.airspeed_max_mps)
+                self.set_cruise_speed(item.param2)
             if item.command == Cmd.DO_JUMP and self._jump(item, mission):
                 continue
             self._advance(mission, item, keep_origin=True)  # DO commands: no ITEM_REACHED

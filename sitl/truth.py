@@ -227,6 +227,10 @@ class TruthMonitor:
             new.append(ev)
 
     # -- results ---------------------------------------------------------------------------
+    @property
+    def collision_count(self) -> int:
+        return len(self._events)
+
     def verdict(self) -> TruthVerdict:
         return TruthVerdict(
             terrain=self._terrain_min.record(),

@@ -226,8 +226,10 @@ class TerrainTruth:
         w00, w01 = (1 - fu) * (1 - fv), fu * (1 - fv)
         w10, w11 = (1 - fu) * fv, fu * fv
         lc, lr = self._lut_c, self._lut_r
-        c = (lc[i, j] * w00 + lc[i, j + 1] * w01 + lc[i + 1, j] * w10 + lc[i + 1, j + 1] * w11)
-        r = (lr[i, j] * w00 + lr[i, j + 1] * w01 + lr[i + 1, j] * w10 + lr[i + 1, j + 1] * w11)
+        c = float(lc[i, j] * w00 + lc[i, j + 1] * w01 + lc[i + 1, j] * w10
+                  + lc[i + 1, j + 1] * w11)
+        r = float(lr[i, j] * w00 + lr[i, j + 1] * w01 + lr[i + 1, j] * w10
+                  + lr[i + 1, j + 1] * w11)
         if not (0.0 <= c <= self._cols - 1 and 0.0 <= r <= self._rows - 1):
             return math.nan
         jj = min(int(c), self._cols - 2)

@@ -234,6 +234,7 @@ class MavlinkServer:
         self._n_in = 0
         self._n_out = 0
         self._n_bad = 0
+        self._n_sig_rejected = 0
         self._n_acked = 0
         self._tlog_final: Path | None = None
         self._tlog: Any = None
@@ -262,13 +263,8 @@ class MavlinkServer:
         return str(host), int(p)
 
     def statistics(self) -> ServerStatistics:
-        signing = getattr(self._mav, "signing", None)
-        rejected = 0
-        if self._signing and signing is not None:
-            rejected = int(signing.reject_count) + int(signing.badsig_count) \
-                + int(signing.unsigned_count)
-        return ServerStatistics(self._n_in, self._n_out, self._n_bad, rejected, self._n_acked,
-                                tuple(self._peers), self._protocol.statistics())
+        return ServerStatistics(self._n_in, self._n_out, self._n_bad, self._n_sig_rejected,
+                                self._n_acked, tuple(self._peers), self._protocol.statistics())
 
     def poll(self, now_s: float) -> None:
         """Read every waiting message, run the mission timers, send telemetry due now."""
@@ -433,7 +429,11 @@ class MavlinkServer:
     def _receive(self, msg: Any, now_s: float) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            self._n_bad += 1
+            # pymavlink reports unsigned, wrongly signed, replayed and stale packets this way
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                self._n_sig_rejected += 1
+            else:
+                self._n_bad += 1
             return
         self._n_in += 1
         self._log(msg)

@@ -1,0 +1,356 @@
+"""The reactive supervisor: the source's B1–B6 as a pure `step(state, event) -> (state, actions)`.
+
+Phases (issue 6): NOMINAL (following the mission while the contact monitor watches the
+next legs) → THREAT (a contact blocks a leg: the planner starts with 100 % goal bias, B1–B2)
+→ SDR (bias fell to 50 %: spatial dispersion reduction in the last safe cell, B3–B5) →
+REROUTE (SDR failed: another cell route on the layer, B6) → LAYER_CHANGE (no route on the
+layer: combined layers, B6) → UPLOAD (the revised mission goes to the autopilot through the
+guarded revision sequence) → RESUME (the aircraft flies the revised mission) → NOMINAL.
+FALLBACK (loiter in the last safe cell, climb, or RTL — configured) is entered when the
+planner has no solution, the upload fails, or any phase times out. Every phase has a
+timeout except NOMINAL (the steady state) and every transition produces a `Transition`
+action carrying its reason, which the daemon writes to the decision log.
+
+The planner itself is behind `PlannerPort` (request in → decision out), run by the daemon
+in a worker thread; the supervisor only sees its events. While telemetry is not fresh
+(`Health` event, from `daemon.telemetry`), commanding actions are held back, never sent.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+from planning.protocols import StopCondition
+
+
+class Phase(enum.Enum):
+    NOMINAL = "nominal"
+    THREAT = "threat"
+    SDR = "sdr"
+    REROUTE = "reroute"
+    LAYER_CHANGE = "layer_change"
+    UPLOAD = "upload"
+    RESUME = "resume"
+    FALLBACK = "fallback"
+
+
+PLANNING_PHASES = (Phase.THREAT, Phase.SDR, Phase.REROUTE, Phase.LAYER_CHANGE)
+_STAGE_ORDER = {p: i for i, p in enumerate(PLANNING_PHASES)}
+
+
+class FallbackKind(enum.Enum):
+    LOITER = "loiter"  # loiter at the last safe point (in the last safe cell)
+    CLIMB = "climb"  # loiter there, climbing by `climb_m`
+    RTL = "rtl"
+
+
+class DecisionKind(enum.Enum):
+    CONTINUATION = "continuation"  # PDR/SDR found a way around on the current route
+    REROUTE = "reroute"  # another cell route on the same layer
+    LAYER_CHANGE = "layer_change"  # the route continues on another layer
+    NO_SOLUTION = "no_solution"
+
+
+class UploadOutcome(enum.Enum):
+    """Mirrors `daemon.mission_client.UploadResult` (kept here so the core stays pure)."""
+
+    ACCEPTED = "accepted"
+    RESTORED = "restored"
+    GUARDED = "guarded"
+    UNKNOWN = "unknown"
+
+
+Waypoint = tuple[float, float, float]
+"""x_m east, y_m north (local frame), alt_amsl_m."""
+
+
+# -- the planner port ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlanRequest:
+    """What the planner gets: the own state and the route ahead, all local/SI."""
+
+    plan_id: int
+    now_s: float
+    position: Waypoint
+    velocity_mps: tuple[float, float, float]
+    course_rad: float
+    airspeed_mps: float
+    current_seq: int
+    route: tuple[Waypoint, ...]  # the mission's waypoints from the current item on
+    obstacles: tuple[Waypoint, ...]
+    intruders: tuple[tuple[Waypoint, tuple[float, float, float]], ...]  # (position, velocity)
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class PlannerDecision:
+    """The planner's answer. `waypoints` replace the route from the current item (included
+    when `replace_current`) up to `rejoin_index` of `PlanRequest.route` (None: to the end)."""
+
+    plan_id: int
+    kind: DecisionKind
+    waypoints: tuple[Waypoint, ...] = ()
+    rejoin_index: int | None = None
+    replace_current: bool = False
+    reason: str = ""
+    tree_edges: tuple[tuple[Waypoint, Waypoint], ...] = ()
+    samples: int = 0
+
+
+class PlannerPort(Protocol):
+    """The daemon's view of a planner. `progress(phase)` reports THREAT→SDR→REROUTE→
+    LAYER_CHANGE as the planner moves through B2–B6; `stop` is polled."""
+
+    def plan(self, request: PlanRequest, stop: StopCondition,
+             progress: Callable[[Phase], None]) -> PlannerDecision: ...
+
+
+# -- events ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Tick:
+    now_s: float
+
+
+@dataclass(frozen=True)
+class ThreatDetected:
+    now_s: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class ThreatCleared:
+    now_s: float
+
+
+@dataclass(frozen=True)
+class PlannerProgress:
+    now_s: float
+    plan_id: int
+    phase: Phase
+
+
+@dataclass(frozen=True)
+class PlannerDecided:
+    now_s: float
+    decision: PlannerDecision
+
+
+@dataclass(frozen=True)
+class UploadFinished:
+    now_s: float
+    outcome: UploadOutcome
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class ResumeConfirmed:
+    """The autopilot's current item is in the revised part of the mission."""
+
+    now_s: float
+
+
+@dataclass(frozen=True)
+class Health:
+    now_s: float
+    may_command: bool
+
+
+Event = (Tick | ThreatDetected | ThreatCleared | PlannerProgress | PlannerDecided |
+         UploadFinished | ResumeConfirmed | Health)
+
+
+# -- actions -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Transition:
+    now_s: float
+    from_phase: Phase
+    to_phase: Phase
+    reason: str
+
+
+@dataclass(frozen=True)
+class RequestPlan:
+    plan_id: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class CancelPlan:
+    plan_id: int
+
+
+@dataclass(frozen=True)
+class UploadRevision:
+    decision: PlannerDecision
+
+
+@dataclass(frozen=True)
+class CommandFallback:
+    kind: FallbackKind
+    climb_m: float
+
+
+@dataclass(frozen=True)
+class ResumeMission:
+    """Switch the autopilot back to AUTO (after a fallback)."""
+
+
+Action = Transition | RequestPlan | CancelPlan | UploadRevision | CommandFallback | ResumeMission
+COMMANDS = (UploadRevision, CommandFallback, ResumeMission)
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Timeouts (seconds) per phase, and the fallback."""
+
+    threat_timeout_s: float = 1.0
+    sdr_timeout_s: float = 1.5
+    reroute_timeout_s: float = 1.5
+    layer_change_timeout_s: float = 2.0
+    upload_timeout_s: float = 15.0
+    resume_timeout_s: float = 10.0
+    fallback_hold_s: float = 10.0
+    fallback: FallbackKind = FallbackKind.LOITER
+    climb_m: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if name.endswith("_s") and not value > 0:
+                raise ValueError(f"SupervisorConfig.{name} must be > 0, got {value}")
+
+    def timeout_s(self, phase: Phase) -> float | None:
+        return {
+            Phase.THREAT: self.threat_timeout_s, Phase.SDR: self.sdr_timeout_s,
+            Phase.REROUTE: self.reroute_timeout_s,
+            Phase.LAYER_CHANGE: self.layer_change_timeout_s,
+            Phase.UPLOAD: self.upload_timeout_s, Phase.RESUME: self.resume_timeout_s,
+            Phase.FALLBACK: self.fallback_hold_s,
+        }.get(phase)
+
+
+@dataclass(frozen=True)
+class SupervisorState:
+    phase: Phase = Phase.NOMINAL
+    entered_s: float = 0.0
+    reason: str = "start"
+    plan_id: int = 0
+    threat: bool = False
+    may_command: bool = False
+    held: tuple[Action, ...] = field(default=())  # commands waiting for fresh telemetry
+    transitions: int = 0
+
+
+def _go(state: SupervisorState, to: Phase, now_s: float, reason: str,
+        actions: list[Action]) -> SupervisorState:
+    actions.append(Transition(now_s, state.phase, to, reason))
+    return replace(state, phase=to, entered_s=now_s, reason=reason,
+                   transitions=state.transitions + 1)
+
+
+def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reason: str,
+              actions: list[Action]) -> SupervisorState:
+    if state.phase in PLANNING_PHASES:
+        actions.append(CancelPlan(state.plan_id))
+    actions.append(CommandFallback(cfg.fallback, cfg.climb_m))
+    return _go(state, Phase.FALLBACK, now_s, reason, actions)
+
+
+def _plan(state: SupervisorState, now_s: float, reason: str,
+          actions: list[Action]) -> SupervisorState:
+    state = replace(state, plan_id=state.plan_id + 1)
+    actions.append(RequestPlan(state.plan_id, reason))
+    return _go(state, Phase.THREAT, now_s, reason, actions)
+
+
+def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
+         ) -> tuple[SupervisorState, list[Action]]:
+    """One transition of the supervisor. Pure: same inputs, same outputs."""
+    actions: list[Action] = []
+    now = event.now_s
+    phase = state.phase
+    if isinstance(event, Health):
+        state = replace(state, may_command=event.may_command)
+    elif isinstance(event, ThreatDetected):
+        state = replace(state, threat=True)
+        if phase is Phase.NOMINAL or phase is Phase.RESUME:
+            state = _plan(state, now, f"threat: {event.reason}", actions)
+    elif isinstance(event, ThreatCleared):
+        state = replace(state, threat=False)
+        if phase in PLANNING_PHASES:
+            actions.append(CancelPlan(state.plan_id))
+            state = _go(state, Phase.NOMINAL, now, "threat cleared before a decision", actions)
+    elif isinstance(event, PlannerProgress):
+        if phase in PLANNING_PHASES and event.plan_id == state.plan_id and \
+                _STAGE_ORDER.get(event.phase, -1) > _STAGE_ORDER[phase]:
+            state = _go(state, event.phase, now, {
+                Phase.SDR: "PDR bias at or below 50 %: SDR (B3)",
+                Phase.REROUTE: "SDR budget spent: STA reroute on the layer (B5, B6)",
+                Phase.LAYER_CHANGE: "no route on the layer: combined layers (B6)",
+            }.get(event.phase, event.phase.value), actions)
+    elif isinstance(event, PlannerDecided):
+        d = event.decision
+        if phase in PLANNING_PHASES and d.plan_id == state.plan_id:
+            if d.kind is DecisionKind.NO_SOLUTION:
+                state = _fallback(state, cfg, now, f"no solution: {d.reason}", actions)
+            elif not d.waypoints:
+                state = _go(state, Phase.NOMINAL, now, f"{d.kind.value}: mission unchanged",
+                            actions)
+            else:
+                actions.append(UploadRevision(d))
+                state = _go(state, Phase.UPLOAD, now, f"{d.kind.value}: {len(d.waypoints)} "
+                            f"waypoints to upload", actions)
+    elif isinstance(event, UploadFinished):
+        if phase is Phase.UPLOAD:
+            if event.outcome is UploadOutcome.ACCEPTED:
+                state = _go(state, Phase.RESUME, now, "revised mission verified", actions)
+            else:
+                state = _fallback(state, cfg, now, f"upload {event.outcome.value}: "
+                                  f"{event.reason}", actions)
+    elif isinstance(event, ResumeConfirmed):
+        if phase is Phase.RESUME:
+            state = _go(state, Phase.NOMINAL, now, "flying the revised mission", actions)
+    elif isinstance(event, Tick):
+        limit = cfg.timeout_s(phase)
+        if limit is not None and now - state.entered_s > limit:
+            if phase is Phase.RESUME:
+                state = _go(state, Phase.NOMINAL, now, "resume not confirmed in time; "
+                            "revised mission stays verified", actions)
+            elif phase is Phase.FALLBACK:
+                if state.threat:
+                    state = _plan(state, now, "fallback hold over, threat remains: replan",
+                                  actions)
+                else:
+                    actions.append(ResumeMission())
+                    state = _go(state, Phase.RESUME, now, "fallback hold over, threat "
+                                "cleared: resume the mission", actions)
+            else:
+                state = _fallback(state, cfg, now, f"{phase.value} timed out after "
+                                  f"{limit:g} s", actions)
+    return _gate(state, actions)
+
+
+def _gate(state: SupervisorState, actions: list[Action]) -> tuple[SupervisorState, list[Action]]:
+    """Hold commands while telemetry is not fresh; release the newest of each kind after."""
+    commands = [a for a in actions if isinstance(a, COMMANDS)]
+    others = [a for a in actions if not isinstance(a, COMMANDS)]
+    if not state.may_command:
+        if commands:
+            kept = {type(a): a for a in (*state.held, *commands)}
+            state = replace(state, held=tuple(kept.values()))
+        return state, others
+    if state.held:
+        released = [a for a in state.held if _still_wanted(state, a)]
+        state = replace(state, held=())
+        return state, [*others, *released, *commands]
+    return state, actions
+
+
+def _still_wanted(state: SupervisorState, action: Action) -> bool:
+    if isinstance(action, UploadRevision):
+        return state.phase is Phase.UPLOAD and action.decision.plan_id == state.plan_id
+    if isinstance(action, CommandFallback):
+        return state.phase is Phase.FALLBACK
+    return state.phase is Phase.RESUME

@@ -1,0 +1,131 @@
+"""The supervisor as sentences: pure steps, virtual time."""
+
+from __future__ import annotations
+
+import pytest
+
+from daemon.supervisor import (
+    CancelPlan,
+    CommandFallback,
+    DecisionKind,
+    FallbackKind,
+    Health,
+    Phase,
+    PlannerDecided,
+    PlannerDecision,
+    PlannerProgress,
+    RequestPlan,
+    ResumeConfirmed,
+    ResumeMission,
+    SupervisorConfig,
+    SupervisorState,
+    ThreatCleared,
+    ThreatDetected,
+    Tick,
+    Transition,
+    UploadFinished,
+    UploadOutcome,
+    UploadRevision,
+    step,
+)
+
+CFG = SupervisorConfig()
+
+
+def run(events, state=None, cfg=CFG):
+    state = state or SupervisorState()
+    out = []
+    for ev in events:
+        state, actions = step(state, ev, cfg)
+        out.extend(actions)
+    return state, out
+
+
+def ready() -> SupervisorState:
+    return run([Health(0.0, True)])[0]
+
+
+def test_threat_sdr_reroute_upload_resume_back_to_nominal() -> None:
+    reroute = PlannerDecision(1, DecisionKind.REROUTE, ((0.0, 100.0, 500.0),))
+    state, actions = run([
+        ThreatDetected(1.0, "obstacle 300 m ahead"),
+        PlannerProgress(1.2, 1, Phase.SDR),
+        PlannerProgress(1.5, 1, Phase.REROUTE),
+        PlannerDecided(1.6, reroute),
+        UploadFinished(1.8, UploadOutcome.ACCEPTED),
+        ResumeConfirmed(2.5),
+    ], ready())
+    phases = [a.to_phase for a in actions if isinstance(a, Transition)]
+    assert phases == [Phase.THREAT, Phase.SDR, Phase.REROUTE, Phase.UPLOAD, Phase.RESUME,
+                      Phase.NOMINAL]
+    assert RequestPlan(1, "threat: obstacle 300 m ahead") in actions
+    assert UploadRevision(reroute) in actions
+    assert state.phase is Phase.NOMINAL
+    assert all(a.reason for a in actions if isinstance(a, Transition))
+
+
+def test_no_solution_enters_the_configured_fallback() -> None:
+    cfg = SupervisorConfig(fallback=FallbackKind.CLIMB, climb_m=150.0)
+    state, actions = run([ThreatDetected(0.0, "wall"), PlannerProgress(0.1, 1, Phase.SDR),
+                          PlannerProgress(0.2, 1, Phase.REROUTE),
+                          PlannerProgress(0.3, 1, Phase.LAYER_CHANGE),
+                          PlannerDecided(0.5, PlannerDecision(1, DecisionKind.NO_SOLUTION))],
+                         ready(), cfg)
+    assert state.phase is Phase.FALLBACK
+    assert CommandFallback(FallbackKind.CLIMB, 150.0) in actions
+
+
+@pytest.mark.parametrize("phase", [Phase.THREAT, Phase.SDR, Phase.REROUTE, Phase.LAYER_CHANGE])
+def test_every_planning_phase_times_out_into_fallback(phase: Phase) -> None:
+    events = [ThreatDetected(0.0, "x")]
+    if phase is not Phase.THREAT:
+        events.append(PlannerProgress(0.0, 1, phase))
+    state, _ = run(events, ready())
+    assert state.phase is phase
+    limit = CFG.timeout_s(phase)
+    state, _ = run([Tick(limit * 0.9)], state)
+    assert state.phase is phase
+    state, actions = run([Tick(limit + 0.01)], state)
+    assert state.phase is Phase.FALLBACK
+    assert CancelPlan(1) in actions and any(isinstance(a, CommandFallback) for a in actions)
+
+
+def test_failed_upload_falls_back_and_stale_decisions_are_ignored() -> None:
+    d = PlannerDecision(1, DecisionKind.CONTINUATION, ((1.0, 2.0, 3.0),))
+    state, _ = run([ThreatDetected(0.0, "x"), PlannerDecided(0.1, d)], ready())
+    assert state.phase is Phase.UPLOAD
+    state, _ = run([PlannerDecided(0.2, PlannerDecision(0, DecisionKind.NO_SOLUTION)),
+                          UploadFinished(0.5, UploadOutcome.RESTORED, "timeout")], state)
+    assert state.phase is Phase.FALLBACK and "restored" in state.reason
+
+
+def test_fallback_hold_replans_or_resumes() -> None:
+    state, _ = run([ThreatDetected(0.0, "x"),
+                    PlannerDecided(0.1, PlannerDecision(1, DecisionKind.NO_SOLUTION))], ready())
+    again, actions = run([Tick(CFG.fallback_hold_s + 1)], state)
+    assert again.phase is Phase.THREAT and RequestPlan(2, again.reason) in actions
+    cleared, actions = run([ThreatCleared(1.0), Tick(CFG.fallback_hold_s + 1)], state)
+    assert cleared.phase is Phase.RESUME and ResumeMission() in actions
+
+
+def test_stale_telemetry_holds_commands_until_fresh() -> None:
+    d = PlannerDecision(1, DecisionKind.REROUTE, ((1.0, 2.0, 3.0),))
+    state, actions = run([Health(0.0, False), ThreatDetected(0.1, "x"), PlannerDecided(0.2, d)])
+    assert state.phase is Phase.UPLOAD
+    assert not any(isinstance(a, UploadRevision | CommandFallback) for a in actions)
+    state, actions = run([Health(0.5, True)], state)
+    assert actions == [UploadRevision(d)]
+
+
+def test_a_held_command_no_longer_wanted_is_dropped() -> None:
+    d = PlannerDecision(1, DecisionKind.REROUTE, ((1.0, 2.0, 3.0),))
+    state, _ = run([Health(0.0, False), ThreatDetected(0.1, "x"), PlannerDecided(0.2, d),
+                    Tick(0.2 + CFG.upload_timeout_s + 1)])
+    assert state.phase is Phase.FALLBACK
+    state, actions = run([Health(30.0, True)], state)
+    assert [type(a) for a in actions] == [CommandFallback]
+
+
+def test_config_rejects_non_positive_timeouts() -> None:
+    with pytest.raises(ValueError, match="sdr_timeout_s"):
+        SupervisorConfig(sdr_timeout_s=0)

@@ -66,6 +66,7 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_FRAME_GLOBAL_INT = 5
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 MAV_DO_REPOSITION_FLAGS_CHANGE_MODE = 1
+MAV_CMD_NAV_LAST = 95
 MISSION_STATE_NO_MISSION = 1
 MISSION_STATE_NOT_STARTED = 2
 MISSION_STATE_ACTIVE = 3
@@ -418,8 +419,13 @@ class MavlinkServer:
 
     def _report_mission_progress(self) -> None:
         st = self._store
-        for seq in st.reached_since(self._reached_cursor):
-            self._out(self._mav.mission_item_reached_encode(seq))
+        reached = st.reached_since(self._reached_cursor)
+        if reached:
+            items = st.items
+            for seq in reached:
+                # ArduPilot reports navigation commands only (id <= MAV_CMD_NAV_LAST)
+                if seq >= len(items) or items[seq].command <= MAV_CMD_NAV_LAST:
+                    self._out(self._mav.mission_item_reached_encode(seq))
         self._reached_cursor = st.reached_count
         if st.current != self._last_current:
             self._last_current = st.current

@@ -371,3 +371,48 @@ def test_signing_rejects_a_replayed_signed_packet(tmp_path: Path) -> None:
         assert r.server.statistics().signature_rejected == 1
     finally:
         r.close()
+
+
+def test_legacy_mission_item_upload_and_mission_request_download(rig: Rig) -> None:
+    rig.gcs.mav.mission_count_send(1, 1, 2)
+    rows = [(HOME.lat_deg, HOME.lon_deg, 0.0, 0), (HOME.lat_deg + 0.002, HOME.lon_deg, 90.0, 3)]
+    ack = None
+    deadline = time.monotonic() + 5.0
+    while ack is None and time.monotonic() < deadline:
+        for msg in rig.pump(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"),
+                            virtual_s=0.5):
+            if msg.get_type() == "MISSION_ACK":
+                ack = msg
+            elif msg.get_type() == "MISSION_REQUEST_INT":
+                lat, lon, alt, frame = rows[msg.seq]
+                rig.gcs.mav.mission_item_send(1, 1, msg.seq, frame, 16, 0, 1, 0, 0, 0, 0,
+                                              lat, lon, alt)
+    assert ack is not None and ack.type == 0
+    # MISSION_ITEM carries float32 degrees: ~1e-7° of rounding is the legacy message's limit
+    assert abs(rig.core.mission.items[1].x - round((HOME.lat_deg + 0.002) * 1e7)) <= 2
+    rig.gcs.mav.mission_request_send(1, 1, 1)
+    item = rig.expect("MISSION_ITEM")
+    assert item.x == pytest.approx(HOME.lat_deg + 0.002, abs=1e-6) and item.z == 90.0
+
+
+def test_garbage_and_foreign_traffic_do_not_disturb_the_server(rig: Rig) -> None:
+    import random
+
+    rng = random.Random(7)
+    for _ in range(200):
+        rig.gcs.write(bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))))
+    rig.gcs.write(b"\xfd" * 64)  # truncated v2 headers
+    rig.gcs.mav.command_long_send(9, 1, 400, 0, 1.0, 0, 0, 0, 0, 0, 0)  # for system 9
+    rig.gcs.mav.mission_clear_all_send(1, 99)  # for component 99
+    got = rig.pump(virtual_s=0.5)
+    assert not any(m.get_type() in ("COMMAND_ACK", "MISSION_ACK") for m in got)
+    assert not rig.core.armed
+    # like ArduPilot the parser sees a byte stream: a garbage tail may swallow the next
+    # packet or two, so the ground station retries, as it would anyway
+    for _ in range(5):
+        rig.gcs.mav.command_long_send(1, 1, 512, 0, 148.0, 0, 0, 0, 0, 0, 0)
+        got = rig.pump(lambda m: m.get_type() == "COMMAND_ACK", virtual_s=0.3)
+        if got and got[-1].get_type() == "COMMAND_ACK":
+            break
+    assert got and got[-1].get_type() == "COMMAND_ACK" and got[-1].result == 0
+    assert rig.server.statistics().bad_data > 0

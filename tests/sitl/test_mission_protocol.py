@@ -10,6 +10,8 @@ import math
 from dataclasses import replace
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sitl.core import Home, MissionItem
 from sitl.mission_protocol import (
@@ -542,3 +544,41 @@ def test_a_clean_link_uploads_with_one_request_per_item_and_no_resends() -> None
     assert all(a.target == Peer(255, 190) for a in end.sent)
     assert end.protocol.statistics().requests_resent == 0 and link.up.stats.dropped == 0
     assert store.count == 12
+
+
+# --- random messages -------------------------------------------------------------------------
+_peers = st.sampled_from([GCS, OTHER])
+_items = st.builds(
+    lambda seq, north, cmd, frame, p1: wp(seq, north, command=cmd, frame=frame, param1=p1),
+    st.integers(0, 12), st.floats(-5000, 5000), st.sampled_from([16, 17, 177, 178, 31337]),
+    st.sampled_from([0, 1, 2, 3, 6]), st.sampled_from([0.0, 1.0, 3.0, 20.0, math.nan]))
+_events = st.one_of(
+    st.builds(CountIn, st.integers(0, 14), st.sampled_from([0, 0, 0, 1])),
+    st.builds(ItemIn, _items),
+    st.builds(RequestListIn),
+    st.builds(RequestIn, st.integers(-1, 14), st.just(0), st.booleans()),
+    st.builds(WritePartialListIn, st.integers(-1, 14), st.integers(-1, 14)),
+    st.builds(ClearAllIn, st.sampled_from([0, 0, 255, 2])),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(_events, _peers, st.floats(0.0, 3.0)), max_size=60),
+       st.booleans())
+def test_random_messages_never_break_the_store_or_the_machine(
+        script: list[tuple[object, Peer, float]], running: bool) -> None:
+    h = Harness(capacity=12, running=running)
+    for event, peer, dt_s in script:
+        h.proto.handle(event, peer)  # type: ignore[arg-type]
+        h.at(h.t_s + dt_s)
+        items = h.store.items
+        assert items[0] == home_item(HOME)
+        assert [it.seq for it in items] == list(range(len(items)))
+        assert len(items) <= 12
+        state = h.proto.state
+        if h.proto.receiving:
+            assert state.peer in (GCS, OTHER)
+            assert 0 <= state.request_i <= state.request_last
+    h.at(h.t_s + 8.5)
+    assert not h.proto.receiving, "every upload ends, one way or the other"
+    assert h.at(h.t_s + 30.0) == []

@@ -1,0 +1,464 @@
+"""Mission files: QGroundControl `.plan` (JSON) and `QGC WPL 110` `.waypoints` (text), read
+and written by the same code (issue 3 "Missions").
+
+The model is MAVLink's mission item (MISSION_ITEM_INT without the integer scaling): a
+sequence number, a frame (MAV_FRAME), a command (MAV_CMD), params 1–4, latitude/longitude in
+degrees, altitude in metres in the frame's reference, and autocontinue. The frame states the
+altitude reference: AMSL (`GLOBAL`, `GLOBAL_INT`), relative to home (`GLOBAL_RELATIVE_ALT*`),
+above terrain (`GLOBAL_TERRAIN_ALT*`) or none (`MISSION`: commands without a position).
+
+Item 0 is the home position (ArduPilot's convention, as in `.waypoints` files and in the
+autopilot's mission store); `Mission.home` holds it and `Mission.items` the rest, numbered
+from 1. A `.plan` file keeps home in ``mission.plannedHomePosition`` (AMSL) and its items in
+``mission.items``; a QGroundControl survey (a ``ComplexItem`` of ``TransectStyleComplexItem``
+kind) is flattened into its generated simple items; other complex items are rejected.
+
+Every malformed file raises `strata.errors.InputFileError` with one line naming the file and
+the field (or line) at fault. Writes are atomic (temp file + ``os.replace``); the format
+follows the extension (``.plan`` or ``.waypoints``/``.txt``).
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from strata.errors import InputFileError
+
+WPL_HEADER = "QGC WPL 110"
+
+
+class MavFrame(enum.IntEnum):
+    """The MAV_FRAME values a global mission uses."""
+
+    GLOBAL = 0  # altitude AMSL
+    MISSION = 2  # no position
+    GLOBAL_RELATIVE_ALT = 3  # altitude above home
+    GLOBAL_INT = 5
+    GLOBAL_RELATIVE_ALT_INT = 6
+    GLOBAL_TERRAIN_ALT = 10  # altitude above terrain
+    GLOBAL_TERRAIN_ALT_INT = 11
+
+
+class AltitudeReference(enum.Enum):
+    AMSL = "amsl"
+    RELATIVE = "relative"  # above home
+    TERRAIN = "terrain"
+    NONE = "none"
+
+
+_REFERENCE = {
+    MavFrame.GLOBAL: AltitudeReference.AMSL, MavFrame.GLOBAL_INT: AltitudeReference.AMSL,
+    MavFrame.GLOBAL_RELATIVE_ALT: AltitudeReference.RELATIVE,
+    MavFrame.GLOBAL_RELATIVE_ALT_INT: AltitudeReference.RELATIVE,
+    MavFrame.GLOBAL_TERRAIN_ALT: AltitudeReference.TERRAIN,
+    MavFrame.GLOBAL_TERRAIN_ALT_INT: AltitudeReference.TERRAIN,
+    MavFrame.MISSION: AltitudeReference.NONE,
+}
+# QGroundControl's AltMode enum as written in .plan items.
+_QGC_ALT_MODE = {AltitudeReference.RELATIVE: 1, AltitudeReference.AMSL: 2,
+                 AltitudeReference.TERRAIN: 4, AltitudeReference.NONE: 5}
+
+
+class MavCmd(enum.IntEnum):
+    """The MAV_CMD values Strata writes (any integer command is read and kept)."""
+
+    NAV_WAYPOINT = 16
+    NAV_LOITER_UNLIM = 17
+    NAV_LOITER_TURNS = 18
+    NAV_LOITER_TIME = 19
+    NAV_RETURN_TO_LAUNCH = 20
+    NAV_LAND = 21
+    NAV_TAKEOFF = 22
+    DO_CHANGE_SPEED = 178
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One mission item; NaN params mean "unset" (JSON null in `.plan`)."""
+
+    seq: int
+    frame: int
+    command: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    lat_deg: float = 0.0
+    lon_deg: float = 0.0
+    alt_m: float = 0.0
+    autocontinue: bool = True
+
+    @property
+    def altitude_reference(self) -> AltitudeReference:
+        return _REFERENCE[MavFrame(self.frame)]
+
+    @property
+    def params(self) -> tuple[float, float, float, float]:
+        return (self.param1, self.param2, self.param3, self.param4)
+
+    def same_as(self, other: MissionItem) -> bool:
+        """Field-wise equality with NaN equal to NaN."""
+        def eq(a: object, b: object) -> bool:
+            if isinstance(a, float) and isinstance(b, float) and math.isnan(a):
+                return math.isnan(b)
+            return a == b
+
+        return all(eq(getattr(self, f), getattr(other, f)) for f in (
+            "seq", "frame", "command", "param1", "param2", "param3", "param4", "lat_deg",
+            "lon_deg", "alt_m", "autocontinue"))
+
+
+@dataclass(frozen=True)
+class Mission:
+    """Home (item 0) and the items 1…n, plus the `.plan` metadata kept for round trips."""
+
+    home: MissionItem | None
+    items: tuple[MissionItem, ...]
+    cruise_speed_mps: float | None = None
+    hover_speed_mps: float | None = None
+    firmware_type: int = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+    vehicle_type: int = 1  # MAV_TYPE_FIXED_WING
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def same_as(self, other: Mission) -> bool:
+        if (self.home is None) != (other.home is None):
+            return False
+        if self.home is not None and other.home is not None and not self.home.same_as(
+                other.home):
+            return False
+        return len(self.items) == len(other.items) and all(
+            a.same_as(b) for a, b in zip(self.items, other.items, strict=True))
+
+    @classmethod
+    def from_positions(cls, home_lat_lon_alt_amsl: tuple[float, float, float],
+                       positions: Sequence[tuple[float, float, float]], *,
+                       frame: MavFrame = MavFrame.GLOBAL, acceptance_radius_m: float = 0.0,
+                       cruise_speed_mps: float | None = None) -> Mission:
+        """NAV_WAYPOINT items through (lat_deg, lon_deg, alt_m) positions in `frame`."""
+        hl, ho, ha = home_lat_lon_alt_amsl
+        home = MissionItem(0, int(MavFrame.GLOBAL), int(MavCmd.NAV_WAYPOINT), lat_deg=hl,
+                           lon_deg=ho, alt_m=ha)
+        items = tuple(
+            MissionItem(i + 1, int(frame), int(MavCmd.NAV_WAYPOINT),
+                        param2=acceptance_radius_m, lat_deg=la, lon_deg=lo, alt_m=al)
+            for i, (la, lo, al) in enumerate(positions))
+        for it in items:
+            _check_item(it, "<positions>", f"item {it.seq}")
+        return cls(home, items, cruise_speed_mps=cruise_speed_mps)
+
+
+# ---------------------------------------------------------------------- validation
+def _check_item(it: MissionItem, path: str, where: str) -> MissionItem:
+    try:
+        frame = MavFrame(it.frame)
+    except ValueError:
+        raise InputFileError(f"{path}: {where}: frame {it.frame} is not a global mission "
+                             f"frame (one of {[int(f) for f in MavFrame]})") from None
+    if it.seq < 0:
+        raise InputFileError(f"{path}: {where}: seq {it.seq} is negative")
+    if frame is not MavFrame.MISSION:
+        if not -90.0 <= it.lat_deg <= 90.0:
+            raise InputFileError(f"{path}: {where}: latitude {it.lat_deg} is outside "
+                                 f"[-90, 90]")
+        if not -180.0 <= it.lon_deg <= 180.0:
+            raise InputFileError(f"{path}: {where}: longitude {it.lon_deg} is outside "
+                                 f"[-180, 180]")
+        if not math.isfinite(it.alt_m):
+            raise InputFileError(f"{path}: {where}: altitude {it.alt_m} is not finite")
+    for k, p in enumerate(it.params, start=1):
+        if math.isinf(p):
+            raise InputFileError(f"{path}: {where}: param{k} is infinite")
+    return it
+
+
+def _num(value: object, path: str, where: str, *, allow_null: bool = True) -> float:
+    if value is None and allow_null:
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputFileError(f"{path}: {where} must be a number, got {value!r}")
+    return float(value)
+
+
+def _int(value: object, path: str, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | float) or \
+            float(value) != int(value):
+        raise InputFileError(f"{path}: {where} must be an integer, got {value!r}")
+    return int(value)
+
+
+# ---------------------------------------------------------------------- .plan
+def _plan_item(obj: object, seq: int, path: str, where: str) -> MissionItem:
+    if not isinstance(obj, dict):
+        raise InputFileError(f"{path}: {where} must be an object, got {type(obj).__name__}")
+    for key in ("command", "frame"):
+        if key not in obj:
+            raise InputFileError(f"{path}: {where} has no '{key}'")
+    params = obj.get("params")
+    if not isinstance(params, list) or len(params) != 7:
+        raise InputFileError(f"{path}: {where}.params must be a list of 7 numbers, got "
+                             f"{params!r}")
+    p = [_num(v, path, f"{where}.params[{i}]") for i, v in enumerate(params)]
+    lat, lon, alt = p[4], p[5], p[6]
+    coord = obj.get("coordinate")
+    if coord is not None:  # version-1 items carry the position here
+        if not isinstance(coord, list) or len(coord) != 3:
+            raise InputFileError(f"{path}: {where}.coordinate must be [lat, lon, alt]")
+        lat, lon, alt = (_num(v, path, f"{where}.coordinate[{i}]", allow_null=False)
+                         for i, v in enumerate(coord))
+    auto = obj.get("autoContinue", True)
+    if not isinstance(auto, bool):
+        raise InputFileError(f"{path}: {where}.autoContinue must be true or false")
+    frame = _int(obj["frame"], path, f"{where}.frame")
+    if frame == MavFrame.MISSION:
+        lat = 0.0 if math.isnan(lat) else lat
+        lon = 0.0 if math.isnan(lon) else lon
+        alt = 0.0 if math.isnan(alt) else alt
+    it = MissionItem(seq, frame, _int(obj["command"], path, f"{where}.command"),
+                     p[0], p[1], p[2], p[3], lat, lon, alt, auto)
+    return _check_item(it, path, where)
+
+
+# Transect-style complex items whose generated simple items can be read, with the item
+# version QGroundControl writes.
+_SURVEY_VERSIONS = {"survey": 5, "CorridorScan": 3}
+
+
+def _flatten_plan_items(items: list[Any], path: str) -> list[tuple[Any, str]]:
+    out: list[tuple[Any, str]] = []
+    for i, obj in enumerate(items):
+        where = f"mission.items[{i}]"
+        kind = obj.get("type") if isinstance(obj, dict) else None
+        if kind == "SimpleItem":
+            out.append((obj, where))
+        elif kind == "ComplexItem":
+            ctype = obj.get("complexItemType")
+            version = _SURVEY_VERSIONS.get(ctype)
+            if version is not None and obj.get("version") != version:
+                raise InputFileError(f"{path}: {where}: {ctype} version "
+                                     f"{obj.get('version')!r} is not supported "
+                                     f"({version} is)")
+            transect = obj.get("TransectStyleComplexItem")
+            sub = transect.get("Items") if isinstance(transect, dict) else None
+            if not isinstance(sub, list):
+                raise InputFileError(
+                    f"{path}: {where}: complex item "
+                    f"{obj.get('complexItemType', '?')!r} has no generated Items; only "
+                    f"survey/corridor-scan items can be read")
+            out.extend((s, f"{where}.TransectStyleComplexItem.Items[{j}]")
+                       for j, s in enumerate(sub))
+        else:
+            raise InputFileError(f"{path}: {where}.type must be 'SimpleItem' or "
+                                 f"'ComplexItem', got {kind!r}")
+    return out
+
+
+def _read_plan(path: Path, text: str) -> Mission:
+    p = str(path)
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputFileError(f"{p}: not valid JSON (line {exc.lineno}, column {exc.colno}: "
+                             f"{exc.msg})") from None
+    if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
+        got = doc.get("fileType") if isinstance(doc, dict) else type(doc).__name__
+        raise InputFileError(f"{p}: fileType must be 'Plan', got {got!r}")
+    if doc.get("version") != 1:
+        raise InputFileError(f"{p}: version {doc.get('version')!r} is not supported (1 is)")
+    mission = doc.get("mission")
+    if not isinstance(mission, dict):
+        raise InputFileError(f"{p}: the plan has no 'mission' object")
+    version = mission.get("version")
+    if version != 2:
+        raise InputFileError(f"{p}: mission.version {version!r} is not supported (2 is)")
+    raw_items = mission.get("items")
+    if not isinstance(raw_items, list):
+        raise InputFileError(f"{p}: mission.items must be a list")
+    flat = _flatten_plan_items(raw_items, p)
+    items = tuple(_plan_item(obj, i + 1, p, where) for i, (obj, where) in enumerate(flat))
+    home = None
+    hp = mission.get("plannedHomePosition")
+    if hp is not None:
+        if not isinstance(hp, list) or len(hp) != 3:
+            raise InputFileError(f"{p}: mission.plannedHomePosition must be [lat, lon, alt]")
+        lat, lon, alt = (_num(v, p, f"mission.plannedHomePosition[{i}]", allow_null=False)
+                         for i, v in enumerate(hp))
+        home = _check_item(MissionItem(0, int(MavFrame.GLOBAL), int(MavCmd.NAV_WAYPOINT),
+                                       lat_deg=lat, lon_deg=lon, alt_m=alt), p,
+                           "mission.plannedHomePosition")
+    speeds = {k: mission.get(k) for k in ("cruiseSpeed", "hoverSpeed")}
+    for k, v in speeds.items():
+        if v is not None:
+            _num(v, p, f"mission.{k}", allow_null=False)
+    extra = {k: doc[k] for k in ("geoFence", "rallyPoints", "groundStation") if k in doc}
+    return Mission(home, items,
+                   cruise_speed_mps=None if speeds["cruiseSpeed"] is None
+                   else float(speeds["cruiseSpeed"]),
+                   hover_speed_mps=None if speeds["hoverSpeed"] is None
+                   else float(speeds["hoverSpeed"]),
+                   firmware_type=_int(mission.get("firmwareType", 3), p,
+                                      "mission.firmwareType"),
+                   vehicle_type=_int(mission.get("vehicleType", 1), p, "mission.vehicleType"),
+                   extra=extra)
+
+
+def _json_num(v: float) -> float | None:
+    return None if math.isnan(v) else v
+
+
+def _plan_text(m: Mission) -> str:
+    items = []
+    refs = set()
+    for it in m.items:
+        ref = it.altitude_reference
+        refs.add(ref)
+        entry: dict[str, Any] = {
+            "autoContinue": it.autocontinue, "command": it.command, "doJumpId": it.seq,
+            "frame": it.frame,
+            "params": [_json_num(v) for v in (*it.params, it.lat_deg, it.lon_deg, it.alt_m)],
+            "type": "SimpleItem",
+        }
+        if ref is not AltitudeReference.NONE:
+            entry.update({"AMSLAltAboveTerrain": None, "Altitude": it.alt_m,
+                          "AltitudeMode": _QGC_ALT_MODE[ref]})
+        items.append(entry)
+    positional = refs - {AltitudeReference.NONE}
+    global_mode = _QGC_ALT_MODE[positional.pop()] if len(positional) == 1 else 0
+    home = m.home
+    doc = {
+        "fileType": "Plan",
+        "geoFence": m.extra.get("geoFence", {"circles": [], "polygons": [], "version": 2}),
+        "groundStation": m.extra.get("groundStation", "Strata"),
+        "mission": {
+            "cruiseSpeed": m.cruise_speed_mps, "firmwareType": m.firmware_type,
+            "globalPlanAltitudeMode": global_mode, "hoverSpeed": m.hover_speed_mps,
+            "items": items,
+            "plannedHomePosition": ([home.lat_deg, home.lon_deg, home.alt_m]
+                                    if home is not None else None),
+            "vehicleType": m.vehicle_type, "version": 2,
+        },
+        "rallyPoints": m.extra.get("rallyPoints", {"points": [], "version": 2}),
+        "version": 1,
+    }
+    if home is None:
+        del doc["mission"]["plannedHomePosition"]  # type: ignore[attr-defined]
+    return json.dumps(doc, indent=4, allow_nan=False) + "\n"
+
+
+# ---------------------------------------------------------------------- .waypoints
+def _read_wpl(path: Path, text: str) -> Mission:
+    p = str(path)
+    lines = text.splitlines()
+    if not lines or not lines[0].strip().startswith(WPL_HEADER):
+        first = lines[0][:40] if lines else ""
+        raise InputFileError(f"{p}: line 1: expected header '{WPL_HEADER}', got {first!r}")
+    items: list[MissionItem] = []
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cols = line.strip().split("\t") if "\t" in line else line.split()
+        if len(cols) != 12:
+            raise InputFileError(f"{p}: line {n}: expected 12 tab-separated fields "
+                                 f"(seq current frame command p1-p4 lat lon alt "
+                                 f"autocontinue), got {len(cols)}")
+        try:
+            ints = [int(cols[i]) for i in (0, 1, 2, 3, 11)]
+        except ValueError:
+            raise InputFileError(f"{p}: line {n}: seq, current, frame, command and "
+                                 f"autocontinue must be integers") from None
+        try:
+            floats = [float(c) for c in cols[4:11]]
+        except ValueError as exc:
+            raise InputFileError(f"{p}: line {n}: a param/lat/lon/alt field is not a "
+                                 f"number ({exc})") from None
+        seq, _current, frame, command, auto = ints
+        if seq != len(items):
+            raise InputFileError(f"{p}: line {n}: seq {seq} out of order (expected "
+                                 f"{len(items)})")
+        it = MissionItem(seq, frame, command, *floats, autocontinue=bool(auto))
+        items.append(_check_item(it, p, f"line {n}"))
+    if not items:
+        return Mission(None, ())
+    return Mission(items[0], tuple(items[1:]))
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))
+
+
+def _wpl_text(m: Mission) -> str:
+    rows = [WPL_HEADER]
+    home = m.home or MissionItem(0, int(MavFrame.GLOBAL), int(MavCmd.NAV_WAYPOINT))
+    for it in (home, *m.items):
+        current = 1 if it.seq == 0 else 0
+        rows.append("\t".join([str(it.seq), str(current), str(it.frame), str(it.command),
+                               *(_fmt(v) for v in it.params), _fmt(it.lat_deg),
+                               _fmt(it.lon_deg), _fmt(it.alt_m), str(int(it.autocontinue))]))
+    return "\n".join(rows) + "\n"
+
+
+# ---------------------------------------------------------------------- public API
+def _format_of(path: Path) -> str:
+    ext = path.suffix.lower()
+    if ext == ".plan":
+        return "plan"
+    if ext in (".waypoints", ".txt", ".mission"):
+        return "wpl"
+    raise InputFileError(f"{path}: unknown mission file extension {ext!r} "
+                         f"(use .plan or .waypoints)")
+
+
+def read_mission(path: str | os.PathLike[str]) -> Mission:
+    """Read a `.plan` or `.waypoints` mission (by extension); InputFileError on any fault."""
+    p = Path(path)
+    fmt = _format_of(p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(f"{p}: no such mission file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{p}: cannot read ({exc})") from None
+    mission = _read_plan(p, text) if fmt == "plan" else _read_wpl(p, text)
+    return mission
+
+
+def mission_text(mission: Mission, fmt: str) -> str:
+    """The file text of `mission` in format "plan" or "wpl"."""
+    if fmt == "plan":
+        return _plan_text(mission)
+    if fmt == "wpl":
+        return _wpl_text(mission)
+    raise ValueError(f"unknown mission format {fmt!r}")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temp file in the same directory and os.replace."""
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise InputFileError(f"{path}: directory {directory} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_mission(path: str | os.PathLike[str], mission: Mission) -> None:
+    """Write `mission` as `.plan` or `.waypoints` (by extension), atomically."""
+    p = Path(path)
+    numbered = tuple(replace(it, seq=i + 1) for i, it in enumerate(mission.items))
+    if numbered != mission.items:
+        mission = replace(mission, items=numbered)
+    write_text_atomic(p, mission_text(mission, _format_of(p)))

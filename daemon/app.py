@@ -1,0 +1,588 @@
+"""The daemon's root (issue 6): owns the MAVLink receiver, the planner worker, the zenoh
+publisher and the watchdog, and runs the I/O loop that ties the pure parts together.
+
+Structured the way STYLE.md asks (principle 7): `Daemon.run(stop)` starts every thread it
+needs and, whatever happens, stops and joins them before it returns; every wait has a
+timeout; setting `stop` (SIGTERM/SIGINT in the CLI) ends the run within about 1 s.
+
+Threads: `strata-mavlink-rx` (socket → queue, `daemon.link`), `strata-planner` (runs
+`PlannerPort.plan` off the I/O path, posting its progress and decision as supervisor events),
+zenoh's own threads (contacts in, through a queue). The I/O loop (the caller's thread)
+drains the queues, feeds `TelemetryModel`, contacts, `LinkKeeper`, the mission transfers and
+the supervisor's `step`, carries out the supervisor's actions, publishes on zenoh, and pings
+the systemd watchdog only while it is itself alive.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon import supervisor as sv
+from daemon.config import DaemonConfig, read_signing_key
+from daemon.contacts import ContactSource, IntruderTracker, ObstaclePoint, Pose, obstacle_points
+from daemon.link import LinkEvent, LinkKeeper, MavlinkLink, default_streams
+from daemon.logs import DecisionLog, TlogWriter
+from daemon.mission_client import Download, MissionRevision, TransferStatus, UploadResult
+from daemon.mission_items import (
+    MAV_CMD_NAV_WAYPOINT,
+    MAV_FRAME_GLOBAL,
+    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    Mission,
+    MissionItem,
+    make_mission,
+)
+from daemon.monitor import threat_reason
+from daemon.sdnotify import Notifier
+from daemon.telemetry import TelemetryModel
+from strata.errors import UserError
+
+MODE_AUTO = 10
+MODE_RTL = 11
+MODE_LOITER = 12
+MAV_CMD_DO_REPOSITION = 192
+OBSTACLE_MEMORY_S = 30.0
+THREAT_CLEAR_S = 3.0
+LOOP_PERIOD_S = 0.01
+MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
+                              "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK",
+                              "MISSION_CURRENT"})
+
+
+class NoPlanner:
+    """The planner port when no map is loaded: every request has no solution (→ FALLBACK)."""
+
+    def plan(self, request: sv.PlanRequest, stop: Any,
+             progress: Callable[[sv.Phase], None]) -> sv.PlannerDecision:
+        return sv.PlannerDecision(request.plan_id, sv.DecisionKind.NO_SOLUTION,
+                                  reason="no STA map loaded")
+
+
+class Geo:
+    """WGS84 ↔ local frame conversions (the map's frame, or one centred on home)."""
+
+    def __init__(self, frame: Any) -> None:
+        self.frame = frame
+
+    def to_local(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        x, y = self.frame.from_lonlat(lon_deg, lat_deg)
+        return float(x), float(y)
+
+    def to_wgs84(self, x_m: float, y_m: float) -> tuple[float, float]:
+        lon, lat = self.frame.to_lonlat(x_m, y_m)
+        return float(lat), float(lon)
+
+
+@dataclass(frozen=True)
+class DaemonStatistics:
+    loops: int
+    messages: int
+    transitions: int
+    uploads: dict[str, int]
+    commands_sent: int
+    commands_held: int
+    rejected_telemetry: int
+    planner_runs: int
+
+
+class PlannerWorker:
+    """One thread that runs plan requests, newest first; results go to `events`."""
+
+    def __init__(self, port: sv.PlannerPort, events: queue.Queue[Any], clock: Callable[[], float],
+                 budget_s: float) -> None:
+        self._port = port
+        self._events = events
+        self._clock = clock
+        self._budget_s = budget_s
+        self._requests: queue.Queue[sv.PlanRequest | None] = queue.Queue()
+        self._cancelled: set[int] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="strata-planner", daemon=True)
+        self.runs = 0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def submit(self, request: sv.PlanRequest) -> None:
+        self._requests.put(request)
+
+    def cancel(self, plan_id: int) -> None:
+        self._cancelled.add(plan_id)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                req = self._requests.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if req is None:
+                break
+            end = self._clock() + self._budget_s
+            pid = req.plan_id
+
+            def stop(pid: int = pid, end: float = end) -> bool:
+                return self._stop.is_set() or pid in self._cancelled or self._clock() >= end
+
+            def progress(phase: sv.Phase, pid: int = pid) -> None:
+                self._events.put(sv.PlannerProgress(self._clock(), pid, phase))
+
+            self.runs += 1
+            try:
+                decision = self._port.plan(req, stop, progress)
+            except Exception as exc:  # a planner bug must not kill the daemon: fall back
+                decision = sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
+                                              reason=f"planner error: {exc!r}")
+            if pid not in self._cancelled:
+                self._events.put(sv.PlannerDecided(self._clock(), decision))
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        self._stop.set()
+        self._requests.put(None)
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+
+class Daemon:
+    """The companion daemon. `run(stop)` blocks until `stop` is set or `duration_s` passes."""
+
+    def __init__(self, cfg: DaemonConfig, *, planner: sv.PlannerPort | None = None,
+                 sta_map: Any = None, clock: Callable[[], float] = time.monotonic,
+                 notifier: Notifier | None = None) -> None:
+        self.cfg = cfg
+        self._clock = clock
+        self._map = sta_map
+        self._planner_port = planner or NoPlanner()
+        self._notifier = notifier or Notifier()
+        s = cfg.supervisor
+        self._sv_cfg = sv.SupervisorConfig(
+            threat_timeout_s=s.threat_timeout_s, sdr_timeout_s=s.sdr_timeout_s,
+            reroute_timeout_s=s.reroute_timeout_s, layer_change_timeout_s=s.layer_change_timeout_s,
+            upload_timeout_s=s.upload_timeout_s, resume_timeout_s=s.resume_timeout_s,
+            fallback_hold_s=s.fallback_hold_s, fallback=sv.FallbackKind(s.fallback),
+            climb_m=s.climb_m)
+        self.state = sv.SupervisorState()
+        self.telemetry = TelemetryModel(autopilot_sysid=cfg.mavlink.target_system or None)
+        self.mission: Mission | None = None  # last verified mission on the autopilot
+        self.geo: Geo | None = Geo(sta_map.frame) if sta_map is not None else None
+        self.tracker: IntruderTracker | None = None
+        self.obstacles: deque[ObstaclePoint] = deque(maxlen=5000)
+        self._events: queue.Queue[Any] = queue.Queue()
+        self._transfer: Download | MissionRevision | None = None
+        self._revision_decision: sv.PlannerDecision | None = None
+        self._revision_first_new: int | None = None
+        self._last_threat_s: float | None = None
+        self._last_health: bool | None = None
+        self._loops = self._messages = self._commands = 0
+        self._uploads: dict[str, int] = {}
+        self._fatal: str | None = None
+        self.log: DecisionLog | None = None
+        self.on_upload: Callable[[UploadResult, float], None] | None = None
+        self.ready = threading.Event()
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def run(self, stop: threading.Event, duration_s: float | None = None) -> int:
+        cfg = self.cfg
+        key = read_signing_key(cfg.mavlink.signing_key_file) if cfg.mavlink.signing_key_file \
+            else None
+        log_dir = Path(cfg.logs.dir)
+        try:
+            log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"log directory {log_dir}: {exc}") from None
+        self.log = DecisionLog(log_dir / "decisions.jsonl", max_bytes=cfg.logs.max_bytes,
+                               backups=cfg.logs.backups, clock=self._clock)
+        tlog = TlogWriter(log_dir / "mavlink.tlog", max_bytes=cfg.logs.max_bytes * 5,
+                          backups=cfg.logs.backups) if cfg.logs.tlog else None
+        link = bus = worker = None
+        try:
+            link = MavlinkLink(cfg.mavlink.connect, baud=cfg.mavlink.baud,
+                               system_id=cfg.mavlink.system_id,
+                               component_id=cfg.mavlink.component_id, signing_key=key, tlog=tlog)
+            self.link = link
+            m = cfg.mavlink
+            self.keeper = LinkKeeper(link.send, link.mav, self._clock, stream_hz=default_streams(
+                m.position_hz, m.attitude_hz, m.vfr_hud_hz, m.mission_current_hz),
+                heartbeat_hz=m.heartbeat_hz, target_system=m.target_system)
+            if cfg.zenoh.enabled:
+                from daemon.zenoh_pub import ZenohBus
+
+                z = cfg.zenoh
+                bus = ZenohBus(cfg.vehicle, mode=z.mode, listen=z.listen, connect=z.connect,
+                               multicast_scouting=z.multicast_scouting, publish_hz=z.publish_hz,
+                               subscribe_contacts=z.subscribe_contacts, clock=self._clock)
+            self.bus = bus
+            worker = PlannerWorker(self._planner_port, self._events, self._clock,
+                                   cfg.supervisor.planner_budget_s)
+            self._worker = worker
+            link.start()
+            worker.start()
+            self._note("start", connect=cfg.mavlink.connect, signing=key is not None,
+                       map=cfg.map.path, zenoh=cfg.zenoh.enabled)
+            self._notifier.ready(f"waiting for the autopilot on {cfg.mavlink.connect}")
+            self.ready.set()
+            self._loop(stop, duration_s)
+        finally:
+            self._notifier.stopping()
+            if worker is not None:
+                worker.close()
+            if link is not None:
+                link.close()
+            if bus is not None:
+                bus.close()
+            self._note("stop", reason=self._fatal or "requested",
+                       statistics=asdict(self.statistics()))
+            if tlog is not None:
+                tlog.close()
+            self.log.close()
+        if self._fatal is not None:
+            raise UserError(self._fatal)
+        return 0
+
+    def _loop(self, stop: threading.Event, duration_s: float | None) -> None:
+        t_end = None if duration_s is None else self._clock() + duration_s
+        wd = self._notifier.watchdog_period_s
+        next_wd = self._clock()
+        while not stop.is_set() and self._fatal is None:
+            now = self._clock()
+            if t_end is not None and now >= t_end:
+                break
+            self._loops += 1
+            try:
+                msg = self.link.messages.get(timeout=LOOP_PERIOD_S)
+            except queue.Empty:
+                msg = None
+            while msg is not None:
+                self._on_message(msg)
+                try:
+                    msg = self.link.messages.get_nowait()
+                except queue.Empty:
+                    msg = None
+            self._periodic()
+            if wd is not None and now >= next_wd:
+                self._notifier.watchdog()
+                self._notifier.status(f"{self.state.phase.value}: {self.state.reason}")
+                next_wd = now + wd / 2
+
+    # -- input -----------------------------------------------------------------------------
+    def _on_message(self, msg: Any) -> None:
+        now = self._clock()
+        self._messages += 1
+        for ev in self.keeper.handle(msg):
+            self._on_link_event(ev)
+        self.telemetry.handle(msg, now)
+        kind = msg.get_type()
+        if kind in MISSION_MESSAGES and self._transfer is not None:
+            self._transfer.handle(msg)
+        elif kind in ("OBSTACLE_DISTANCE_3D", "OBSTACLE_DISTANCE", "DISTANCE_SENSOR"):
+            pose = self._pose()
+            if pose is not None:
+                self.obstacles.extend(obstacle_points(msg, pose, now))
+        elif kind in ("ADSB_VEHICLE", "GLOBAL_POSITION_INT") and self.tracker is not None:
+            self.tracker.own_sysid = self.telemetry.autopilot_sysid
+            self.tracker.handle(msg, now)
+
+    def _on_link_event(self, ev: LinkEvent) -> None:
+        self._note("link", event=ev.value, target_system=self.keeper.target_system)
+        if ev is not LinkEvent.LINK_LOST:
+            self._start_download()  # (re-)sync the mission: after a reboot it may differ
+
+    def _start_download(self) -> None:
+        if isinstance(self._transfer, MissionRevision):
+            return  # the revision reads the mission back itself
+        self._transfer = Download(self.link, self._clock, target_system=self.keeper.target_system,
+                                  target_component=self.keeper.target_component)
+        self._transfer.start()
+
+    # -- periodic work ---------------------------------------------------------------------
+    def _periodic(self) -> None:
+        now = self._clock()
+        for ev in self.keeper.poll():
+            self._on_link_event(ev)
+        self._poll_transfer()
+        may = self.telemetry.may_command(now)
+        if may != self._last_health:
+            self._last_health = may
+            self._note("health", may_command=may, health=self.telemetry.health(now).value)
+            self._step(sv.Health(now, may))
+        if self.geo is None and self.telemetry.position is not None:
+            from sta_maps.terrain import Frame
+
+            p = self.telemetry.position
+            self.geo = Geo(Frame.at(p.lat_deg, p.lon_deg))
+        if self.geo is not None and self.tracker is None:
+            self.tracker = IntruderTracker(self.geo.to_local)
+        while self.bus is not None and not self.bus.contacts.empty():
+            self._on_zenoh_contact(self.bus.contacts.get_nowait(), now)
+        self._watch_threats(now)
+        while not self._events.empty():
+            self._step(self._events.get_nowait())
+        self._check_resume(now)
+        self._step(sv.Tick(now))
+        self._publish(now)
+
+    def _on_zenoh_contact(self, c: Any, now: float) -> None:
+        if c.kind == "obstacle":
+            self.obstacles.append(ObstaclePoint(c.x_m, c.y_m, c.alt_amsl_m, 65535, now,
+                                                ContactSource.ZENOH))
+        elif self.tracker is not None:
+            self.tracker.update(f"zenoh:{c.key}", np.array([c.x_m, c.y_m, c.alt_amsl_m,
+                                                            c.vx_mps, c.vy_mps, c.vz_mps]), now)
+
+    def _poll_transfer(self) -> None:
+        t = self._transfer
+        if t is None:
+            return
+        t.poll()
+        if isinstance(t, Download) and t.done:
+            self._transfer = None
+            if t.status is TransferStatus.DONE and t.mission is not None:
+                self._set_mission(t.mission, "read from the autopilot")
+            else:
+                self._note("mission_sync_failed", error=t.error)
+        elif isinstance(t, MissionRevision) and t.done:
+            self._transfer = None
+            rep = t.report
+            assert rep is not None
+            self._uploads[rep.result.value] = self._uploads.get(rep.result.value, 0) + 1
+            self._note("upload", result=rep.result.value, reason=rep.reason,
+                       elapsed_s=rep.elapsed_s, transfers=rep.transfers, retries=rep.retries,
+                       steps=list(rep.log))
+            if rep.mission is not None and rep.result in (UploadResult.ACCEPTED,
+                                                          UploadResult.RESTORED):
+                self._set_mission(rep.mission, rep.result.value)
+            if self.on_upload is not None:
+                self.on_upload(rep.result, rep.elapsed_s)
+            self._step(sv.UploadFinished(self._clock(), sv.UploadOutcome(rep.result.value),
+                                         rep.reason))
+
+    def _set_mission(self, mission: Mission, why: str) -> None:
+        self.mission = mission
+        self._note("mission", why=why, items=len(mission))
+        if self._map is not None:
+            self._check_coverage(mission)
+        if self.bus is not None:
+            self.bus.publish("route/active", {"why": why, "items": [
+                {"seq": it.seq, "command": it.command, "lat_deg": it.lat_deg,
+                 "lon_deg": it.lon_deg, "z_m": it.z_m, "frame": it.frame} for it in mission]})
+
+    def _check_coverage(self, mission: Mission) -> None:
+        assert self.geo is not None
+        xmin, ymin, xmax, ymax = self._map.domain
+        for it in mission[1:]:
+            if it.has_position:
+                x, y = self.geo.to_local(it.lat_deg, it.lon_deg)
+                if not (xmin <= x <= xmax and ymin <= y <= ymax):
+                    self._fatal = (f"the STA map {self.cfg.map.path} does not cover mission item "
+                                   f"{it.seq} ({it.lat_deg:.6f}, {it.lon_deg:.6f})")
+                    self._note("refuse", reason=self._fatal)
+                    return
+
+    # -- the supervisor --------------------------------------------------------------------
+    def _watch_threats(self, now: float) -> None:
+        pose = self._pose()
+        route = self._route_local()
+        if pose is None or route is None:
+            return
+        while self.obstacles and now - self.obstacles[0].received_s > OBSTACLE_MEMORY_S:
+            self.obstacles.popleft()
+        obs = np.array([[o.x_m, o.y_m, o.alt_amsl_m] for o in self.obstacles]).reshape(-1, 3)
+        tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
+        s = self.cfg.supervisor
+        speed = max(self.telemetry.groundspeed_mps or 20.0, 10.0)
+        reason = threat_reason(np.array([pose.x_m, pose.y_m, pose.alt_amsl_m]), route, obs,
+                               tracks, r_safe_m=s.r_safe_m, lookahead_m=speed * s.lookahead_s,
+                               lookahead_s=s.lookahead_s)
+        if reason is not None:
+            self._last_threat_s = now
+            if not self.state.threat or self.state.phase is sv.Phase.NOMINAL:
+                self._step(sv.ThreatDetected(now, reason))
+        elif self.state.threat and self._last_threat_s is not None and \
+                now - self._last_threat_s > THREAT_CLEAR_S:
+            self._step(sv.ThreatCleared(now))
+
+    def _check_resume(self, now: float) -> None:
+        if self.state.phase is not sv.Phase.RESUME:
+            return
+        cur = self.telemetry.current_seq
+        first = self._revision_first_new
+        if cur is not None and (first is None or cur >= first - 1) and \
+                self.telemetry.custom_mode == MODE_AUTO:
+            self._step(sv.ResumeConfirmed(now))
+
+    def _step(self, event: sv.Event) -> None:
+        self.state, actions = sv.step(self.state, event, self._sv_cfg)
+        for a in actions:
+            self._act(a)
+
+    def _act(self, a: sv.Action) -> None:
+        now = self._clock()
+        if isinstance(a, sv.Transition):
+            self._note("transition", **{"from": a.from_phase.value, "to": a.to_phase.value,
+                                        "reason": a.reason})
+            if self.bus is not None:
+                self.bus.publish("events", {"t_s": a.now_s, "from": a.from_phase.value,
+                                            "to": a.to_phase.value, "reason": a.reason})
+        elif isinstance(a, sv.RequestPlan):
+            req = self._plan_request(a.plan_id, a.reason)
+            if req is None:
+                self._events.put(sv.PlannerDecided(now, sv.PlannerDecision(
+                    a.plan_id, sv.DecisionKind.NO_SOLUTION, reason="no position or mission")))
+            else:
+                self._worker.submit(req)
+        elif isinstance(a, sv.CancelPlan):
+            self._worker.cancel(a.plan_id)
+        elif isinstance(a, sv.UploadRevision):
+            self._start_revision(a.decision)
+        elif isinstance(a, sv.CommandFallback):
+            self._fallback(a)
+        elif isinstance(a, sv.ResumeMission):
+            self._set_mode(MODE_AUTO)
+
+    def _plan_request(self, plan_id: int, reason: str) -> sv.PlanRequest | None:
+        pose = self._pose()
+        route = self._route_local()
+        cur = self.telemetry.current_seq
+        if pose is None or route is None or cur is None:
+            return None
+        now = self._clock()
+        tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
+        return sv.PlanRequest(
+            plan_id=plan_id, now_s=now, position=(pose.x_m, pose.y_m, pose.alt_amsl_m),
+            velocity_mps=(pose.vx_mps, pose.vy_mps, pose.vz_mps),
+            course_rad=math.atan2(pose.vy_mps, pose.vx_mps),
+            airspeed_mps=self.telemetry.airspeed_mps or 20.0, current_seq=cur,
+            route=tuple(route),
+            obstacles=tuple((o.x_m, o.y_m, o.alt_amsl_m) for o in self.obstacles),
+            intruders=tuple(((t.x_m, t.y_m, t.alt_amsl_m), (t.vx_mps, t.vy_mps, t.vz_mps))
+                            for t in tracks), reason=reason)
+
+    # -- commands --------------------------------------------------------------------------
+    def _start_revision(self, d: sv.PlannerDecision) -> None:
+        now = self._clock()
+        if self.mission is None or self.telemetry.current_seq is None or self.geo is None:
+            self._events.put(sv.UploadFinished(now, sv.UploadOutcome.UNKNOWN,
+                                               "no verified mission to revise"))
+            return
+        if self.bus is not None:
+            self.bus.publish("planner/decision", d)
+            if d.tree_edges:
+                self.bus.publish("planner/tree", {"plan_id": d.plan_id, "edges": d.tree_edges})
+        target, first_new = build_revision(self.mission, self.telemetry.current_seq, d,
+                                           self.geo, self._home_alt_m())
+        self._revision_first_new = first_new
+        self._transfer = MissionRevision(
+            self.link, self._clock, last_good=self.mission, target=target,
+            current_seq=lambda: self.telemetry.current_seq or 0,
+            target_system=self.keeper.target_system,
+            target_component=self.keeper.target_component)
+        self._commands += 1
+        self._transfer.start()
+
+    def _fallback(self, a: sv.CommandFallback) -> None:
+        self._commands += 1
+        if a.kind is sv.FallbackKind.RTL:
+            self._set_mode(MODE_RTL)
+        elif a.kind is sv.FallbackKind.LOITER:
+            self._set_mode(MODE_LOITER)
+        else:
+            p = self.telemetry.position
+            if p is None:
+                self._set_mode(MODE_LOITER)
+                return
+            self.link.send(self.link.mav.command_int_encode(
+                self.keeper.target_system, self.keeper.target_component, MAV_FRAME_GLOBAL,
+                MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, float("nan"),
+                round(p.lat_deg * 1e7), round(p.lon_deg * 1e7), p.alt_amsl_m + a.climb_m))
+
+    def _set_mode(self, custom_mode: int) -> None:
+        self._commands += 1
+        self.link.send(self.link.mav.set_mode_encode(self.keeper.target_system, 1, custom_mode))
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _pose(self) -> Pose | None:
+        p, a = self.telemetry.position, self.telemetry.attitude
+        if p is None or self.geo is None:
+            return None
+        x, y = self.geo.to_local(p.lat_deg, p.lon_deg)
+        return Pose(x, y, p.alt_amsl_m, a.roll_rad if a else 0.0, a.pitch_rad if a else 0.0,
+                    a.yaw_rad if a else p.heading_rad, p.ve_mps, p.vn_mps, -p.vd_mps)
+
+    def _home_alt_m(self) -> float:
+        if self.mission:
+            return float(self.mission[0].z_m)
+        p = self.telemetry.position
+        return p.alt_amsl_m - p.alt_rel_home_m if p is not None else 0.0
+
+    def _route_local(self) -> list[tuple[float, float, float]] | None:
+        if self.mission is None or self.geo is None or self.telemetry.current_seq is None:
+            return None
+        home = self._home_alt_m()
+        out = []
+        for it in self.mission[max(self.telemetry.current_seq, 1):]:
+            if it.has_position:
+                x, y = self.geo.to_local(it.lat_deg, it.lon_deg)
+                alt = it.z_m + (home if it.frame in (3, 6) else 0.0)
+                out.append((x, y, alt))
+        return out
+
+    def _publish(self, now: float) -> None:
+        if self.bus is None:
+            return
+        snap = self.telemetry.snapshot(now)
+        self.bus.publish("vehicle/state", {
+            "t_s": now, "health": snap.health.value, "position": snap.position,
+            "attitude": snap.attitude, "airspeed_mps": snap.airspeed_mps,
+            "custom_mode": snap.custom_mode, "armed": snap.armed,
+            "current_seq": snap.current_seq, "rejected": snap.rejected})
+        self.bus.publish("supervisor/state", {
+            "t_s": now, "phase": self.state.phase.value, "reason": self.state.reason,
+            "plan_id": self.state.plan_id, "threat": self.state.threat,
+            "may_command": self.state.may_command, "transitions": self.state.transitions})
+        self.bus.poll()
+
+    def _note(self, kind: str, **fields: Any) -> None:
+        if self.log is not None:
+            self.log.write(kind, **fields)
+
+    def statistics(self) -> DaemonStatistics:
+        return DaemonStatistics(self._loops, self._messages, self.state.transitions,
+                                dict(self._uploads), self._commands, len(self.state.held),
+                                self.telemetry.rejected_total(),
+                                getattr(getattr(self, "_worker", None), "runs", 0))
+
+
+def build_revision(mission: Mission, current_seq: int, d: sv.PlannerDecision, geo: Geo,
+                   home_alt_m: float) -> tuple[Mission, int]:
+    """The revised mission for decision `d`, and the index of its first new item.
+
+    Items up to the current one stay (the current one too unless `replace_current`); the
+    decision's waypoints follow as NAV_WAYPOINTs (altitude relative to home); then the old
+    items from the rejoin point on. `rejoin_index` counts positioned items from the current
+    one, as `PlanRequest.route` does.
+    """
+    cur = max(current_seq, 1)
+    keep = cur if d.replace_current else cur + 1
+    positioned = [i for i in range(cur, len(mission)) if mission[i].has_position]
+    if d.rejoin_index is None or d.rejoin_index >= len(positioned):
+        rest: list[MissionItem] = []
+    else:
+        rest = list(mission[positioned[d.rejoin_index]:])
+    new = []
+    for x, y, alt in d.waypoints:
+        lat, lon = geo.to_wgs84(x, y)
+        new.append(MissionItem(seq=0, frame=MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                               command=MAV_CMD_NAV_WAYPOINT, x_e7=round(lat * 1e7),
+                               y_e7=round(lon * 1e7), z_m=alt - home_alt_m))
+    return make_mission([*mission[:keep], *new, *rest]), keep
+
+
+__all__ = ["Daemon", "DaemonStatistics", "Geo", "NoPlanner", "PlannerWorker", "build_revision"]

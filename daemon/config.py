@@ -1,0 +1,245 @@
+"""The daemon's configuration: a TOML file, validated against a schema (issue 6, "Config").
+
+`/etc/strata/strata.toml` by default, `--config PATH` to choose another; command-line flags
+(`--connect`, `--map`, ...) override the file. Every key is declared below with its type
+and default; an unknown section or key, or a value of the wrong type or out of range, is a
+`strata.errors.InputFileError` naming `section.key` — never a silently ignored typo.
+The reference of every key (with units) is in docs/daemon.md and systemd/strata.toml.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from strata.errors import InputFileError, UserError
+
+DEFAULT_PATH = Path("/etc/strata/strata.toml")
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    connect: str = "udpin:127.0.0.1:14550"
+    baud: int = 57600
+    system_id: int = 1  # a companion shares the autopilot's system id
+    component_id: int = 195  # MAV_COMP_ID_PATHPLANNER
+    target_system: int = 0  # 0: the first autopilot heard
+    heartbeat_hz: float = 1.0
+    signing_key_file: str = ""
+    position_hz: float = 10.0
+    attitude_hz: float = 10.0
+    vfr_hud_hz: float = 4.0
+    mission_current_hz: float = 2.0
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    path: str = ""  # the .sta map (required to plan; refused if it does not cover the mission)
+    layer: int = -1  # starting layer index; -1: the layer holding the mission altitude
+
+
+@dataclass(frozen=True)
+class SupervisorSection:
+    fallback: str = "loiter"  # loiter | climb | rtl
+    climb_m: float = 100.0
+    r_safe_m: float = 463.0  # 0.25 nm (the source's small-UAS safety radius)
+    lookahead_s: float = 60.0
+    threat_timeout_s: float = 1.0
+    sdr_timeout_s: float = 1.5
+    reroute_timeout_s: float = 1.5
+    layer_change_timeout_s: float = 2.0
+    upload_timeout_s: float = 15.0
+    resume_timeout_s: float = 10.0
+    fallback_hold_s: float = 10.0
+    planner_budget_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    enabled: bool = True
+    mode: str = "peer"  # peer | client
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    publish_hz: float = 5.0
+    subscribe_contacts: bool = True
+
+
+@dataclass(frozen=True)
+class LogsConfig:
+    dir: str = "/var/log/strata"
+    max_bytes: int = 10_000_000
+    backups: int = 5
+    tlog: bool = True
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    vehicle: str = "strata1"
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    supervisor: SupervisorSection = field(default_factory=SupervisorSection)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    logs: LogsConfig = field(default_factory=LogsConfig)
+
+
+def _positive(v: float) -> bool:
+    return v > 0
+
+
+CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "mavlink.baud": (_positive, "> 0"),
+    "mavlink.system_id": (lambda v: 1 <= v <= 255, "in 1..255"),
+    "mavlink.component_id": (lambda v: 1 <= v <= 255, "in 1..255"),
+    "mavlink.target_system": (lambda v: 0 <= v <= 255, "in 0..255"),
+    "mavlink.heartbeat_hz": (lambda v: 0.2 <= v <= 50, "in 0.2..50"),
+    "mavlink.position_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
+    "mavlink.attitude_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
+    "mavlink.vfr_hud_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
+    "mavlink.mission_current_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
+    "mavlink.connect": (lambda v: bool(v.strip()), "non-empty"),
+    "supervisor.fallback": (lambda v: v in ("loiter", "climb", "rtl"), "loiter|climb|rtl"),
+    "supervisor.r_safe_m": (_positive, "> 0"),
+    "supervisor.climb_m": (_positive, "> 0"),
+    "supervisor.lookahead_s": (_positive, "> 0"),
+    "supervisor.planner_budget_s": (_positive, "> 0"),
+    "zenoh.mode": (lambda v: v in ("peer", "client"), "peer|client"),
+    "zenoh.publish_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
+    "logs.max_bytes": (lambda v: v >= 10_000, ">= 10000"),
+    "logs.backups": (lambda v: 0 <= v <= 100, "in 0..100"),
+    "vehicle": (lambda v: v.replace("_", "").replace("-", "").isalnum(),
+                "letters, digits, '-' or '_' (it is a zenoh key chunk)"),
+}
+for _name in fields(SupervisorSection):
+    if _name.name.endswith("_timeout_s") or _name.name == "fallback_hold_s":
+        CHECKS[f"supervisor.{_name.name}"] = (_positive, "> 0")
+
+
+def _type_name(t: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}.get(
+        t, "a list of strings")
+
+
+def _coerce(key: str, value: Any, default: Any, source: str) -> Any:
+    t = type(default)
+    if t is bool:
+        ok = isinstance(value, bool)
+    elif t is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif t is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif t is str:
+        ok = isinstance(value, str)
+    else:  # tuple of strings
+        ok = isinstance(value, list) and all(isinstance(x, str) for x in value)
+        value = tuple(value) if ok else value
+    if not ok:
+        raise InputFileError(f"{source}: {key} must be {_type_name(t)}, got "
+                             f"{type(value).__name__} {value!r}")
+    check = CHECKS.get(key)
+    if check is not None and not check[0](value):
+        raise InputFileError(f"{source}: {key} must be {check[1]}, got {value!r}")
+    return value
+
+
+def _section(cls: type, data: Mapping[str, Any], prefix: str, source: str) -> Any:
+    defaults = cls()
+    known = {f.name for f in fields(cls)}
+    for key in data:
+        if key not in known:
+            raise InputFileError(f"{source}: unknown key {prefix}{key} (known: "
+                                 f"{', '.join(sorted(known))})")
+    values = {}
+    for f in fields(cls):
+        if f.name in data:
+            sub = getattr(defaults, f.name)
+            if hasattr(sub, "__dataclass_fields__"):
+                if not isinstance(data[f.name], dict):
+                    raise InputFileError(f"{source}: [{prefix}{f.name}] must be a table")
+                values[f.name] = _section(type(sub), data[f.name], f"{prefix}{f.name}.", source)
+            else:
+                values[f.name] = _coerce(f"{prefix}{f.name}", data[f.name], sub, source)
+    return replace(defaults, **values)
+
+
+def parse(text: str, source: str = "<config>") -> DaemonConfig:
+    """Parse and validate TOML text."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(f"{source}: not valid TOML: {exc}") from None
+    return _section(DaemonConfig, data, "", source)
+
+
+def load(path: str | os.PathLike[str] | None) -> tuple[DaemonConfig, Path | None]:
+    """Load `path`; with None, the default path if it exists, else the built-in defaults."""
+    if path is None:
+        if not DEFAULT_PATH.exists():
+            return DaemonConfig(), None
+        path = DEFAULT_PATH
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputFileError(f"config file {p} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"config file {p}: cannot read: {exc}") from None
+    return parse(text, str(p)), p
+
+
+def with_overrides(cfg: DaemonConfig, *, connect: str | None = None,
+                   map_path: str | None = None, log_dir: str | None = None,
+                   vehicle: str | None = None, zenoh_enabled: bool | None = None,
+                   zenoh_listen: tuple[str, ...] | None = None,
+                   zenoh_connect: tuple[str, ...] | None = None) -> DaemonConfig:
+    """Apply command-line overrides (validated like the file)."""
+    src = "command line"
+    if connect is not None:
+        cfg = replace(cfg, mavlink=replace(cfg.mavlink, connect=_coerce(
+            "mavlink.connect", connect, "", src)))
+    if map_path is not None:
+        cfg = replace(cfg, map=replace(cfg.map, path=map_path))
+    if log_dir is not None:
+        cfg = replace(cfg, logs=replace(cfg.logs, dir=log_dir))
+    if vehicle is not None:
+        cfg = replace(cfg, vehicle=_coerce("vehicle", vehicle, "", src))
+    z = cfg.zenoh
+    if zenoh_enabled is not None:
+        z = replace(z, enabled=zenoh_enabled)
+    if zenoh_listen is not None:
+        z = replace(z, listen=zenoh_listen)
+    if zenoh_connect is not None:
+        z = replace(z, connect=zenoh_connect)
+    return replace(cfg, zenoh=z)
+
+
+def read_signing_key(path: str) -> bytes:
+    """The 32-byte MAVLink 2 signing key: raw 32 bytes or 64 hex characters.
+
+    Refuses a key file that group or others can read or write (a shared secret).
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+        data = p.read_bytes()
+    except OSError as exc:
+        raise InputFileError(f"signing key file {p}: cannot read: {exc}") from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise UserError(f"signing key file {p} is accessible by group/others "
+                        f"(mode {stat.S_IMODE(st.st_mode):o}); chmod 600 it")
+    text = data.strip()
+    if len(data) == 32:
+        return data
+    try:
+        key = bytes.fromhex(text.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != 32:
+        raise InputFileError(f"signing key file {p}: need 32 raw bytes or 64 hex characters")
+    return key

@@ -1,0 +1,255 @@
+"""The MAVLink link to the autopilot (issue 6, "MAVLink side"), over pymavlink.
+
+`MavlinkLink` opens any pymavlink connection string (`udpin:`, `udpout:`, `tcp:`, a serial
+device with `baud`), speaks MAVLink 2, identifies as a companion (MAV_TYPE_ONBOARD_CONTROLLER,
+component MAV_COMP_ID_PATHPLANNER by default), signs when a key is given (unsigned and badly
+signed packets are then dropped by pymavlink; no `allow_unsigned_callback`, which pymavlink
+also consults for badly signed packets) and writes every packet in and out to a tlog. A
+receiver thread only reads the socket and queues messages, so nothing the daemon does
+(planning included) can stall reception.
+
+`LinkKeeper` is the pure part: given a sender and the clock, it sends our heartbeat,
+discovers the autopilot, asks for the telemetry streams with MAV_CMD_SET_MESSAGE_INTERVAL
+(re-asking until each is acknowledged), and notices a lost link or an autopilot reboot so
+the daemon re-requests streams and re-reads the mission.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_RESULT_ACCEPTED = 0
+MSG_SYSTEM_TIME = 2
+MSG_ATTITUDE = 30
+MSG_GLOBAL_POSITION_INT = 33
+MSG_MISSION_CURRENT = 42
+MSG_VFR_HUD = 74
+NON_AUTOPILOT_TYPES = frozenset({6, 18, 26, 27})  # GCS, onboard controller, gimbal, ADSB
+
+
+class LinkEvent(enum.Enum):
+    AUTOPILOT_FOUND = "autopilot_found"
+    LINK_LOST = "link_lost"
+    LINK_BACK = "link_back"
+    AUTOPILOT_REBOOTED = "autopilot_rebooted"
+
+
+@dataclass(frozen=True)
+class LinkStatistics:
+    received: int
+    sent: int
+    dropped_queue_full: int
+    bad_data: int
+    reconnects: int
+
+
+class LinkKeeper:
+    """Heartbeat, discovery, stream requests and link-loss/reboot detection. Pure."""
+
+    def __init__(self, sender: Callable[[Any], None], mav: Any, clock: Callable[[], float], *,
+                 stream_hz: Mapping[int, float], heartbeat_hz: float = 1.0,
+                 target_system: int = 0, lost_after_s: float = 3.0,
+                 retry_s: float = 1.0) -> None:
+        self._send = sender
+        self._mav = mav
+        self._clock = clock
+        self._stream_hz = dict(stream_hz)
+        self._hb_period_s = 1.0 / heartbeat_hz
+        self._next_hb_s = float("-inf")
+        self.target_system = target_system
+        self.target_component = 1
+        self._lost_after_s = lost_after_s
+        self._retry_s = retry_s
+        self._last_ap_hb_s: float | None = None
+        self._pending: dict[int, float] = {}  # msg id → next (re)send time
+        self._lost = False
+        self._boot_ms: int | None = None
+        self.found = False
+
+    def poll(self) -> list[LinkEvent]:
+        """Send what is due; report a link that went silent."""
+        now = self._clock()
+        events: list[LinkEvent] = []
+        if now >= self._next_hb_s:
+            self._send(self._mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER,
+                                                  MAV_AUTOPILOT_INVALID, 0, 0,
+                                                  MAV_STATE_ACTIVE))
+            self._next_hb_s = now + self._hb_period_s
+        if self._last_ap_hb_s is not None and not self._lost and \
+                now - self._last_ap_hb_s > self._lost_after_s:
+            self._lost = True
+            events.append(LinkEvent.LINK_LOST)
+        if self.found and not self._lost:
+            for msg_id, due in list(self._pending.items()):
+                if now >= due:
+                    self._request_interval(msg_id)
+                    self._pending[msg_id] = now + self._retry_s
+        return events
+
+    def _request_interval(self, msg_id: int) -> None:
+        interval_us = 1e6 / self._stream_hz[msg_id]
+        self._send(self._mav.command_long_encode(
+            self.target_system, self.target_component, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            msg_id, interval_us, 0, 0, 0, 0, 0))
+
+    def _ask_streams(self) -> None:
+        now = self._clock()
+        self._pending = {m: now for m in self._stream_hz}
+
+    def handle(self, msg: Any) -> list[LinkEvent]:
+        kind = msg.get_type()
+        events: list[LinkEvent] = []
+        src = msg.get_srcSystem()
+        if kind == "HEARTBEAT":
+            if msg.type in NON_AUTOPILOT_TYPES or msg.autopilot == MAV_AUTOPILOT_INVALID:
+                return events
+            if self.target_system == 0:
+                self.target_system = src
+            if src != self.target_system:
+                return events
+            self.target_component = msg.get_srcComponent()
+            self._last_ap_hb_s = self._clock()
+            if not self.found:
+                self.found = True
+                self._ask_streams()
+                events.append(LinkEvent.AUTOPILOT_FOUND)
+            elif self._lost:
+                self._lost = False
+                self._ask_streams()
+                events.append(LinkEvent.LINK_BACK)
+        elif src != self.target_system:
+            return events
+        elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            # the ack does not say which message: accept the oldest pending request
+            if msg.result == MAV_RESULT_ACCEPTED and self._pending:
+                self._pending.pop(next(iter(self._pending)))
+        elif kind == "SYSTEM_TIME":
+            boot = int(msg.time_boot_ms)
+            if self._boot_ms is not None and boot + 2000 < self._boot_ms:
+                self._ask_streams()
+                events.append(LinkEvent.AUTOPILOT_REBOOTED)
+            self._boot_ms = boot
+        return events
+
+    @property
+    def streams_pending(self) -> int:
+        return len(self._pending)
+
+
+def default_streams(position_hz: float, attitude_hz: float, vfr_hud_hz: float,
+                    mission_current_hz: float) -> dict[int, float]:
+    return {MSG_GLOBAL_POSITION_INT: position_hz, MSG_ATTITUDE: attitude_hz,
+            MSG_VFR_HUD: vfr_hud_hz, MSG_MISSION_CURRENT: mission_current_hz,
+            MSG_SYSTEM_TIME: 1.0}
+
+
+class MavlinkLink:
+    """A pymavlink connection with a receiver thread, a tlog and optional signing.
+
+    `messages` is the inbound queue (bounded; when full the oldest message is dropped and
+    counted — telemetry is newest-wins). `send(msg)` is thread-safe.
+    """
+
+    def __init__(self, connection: str, *, baud: int = 57600, system_id: int = 1,
+                 component_id: int = 195, signing_key: bytes | None = None,
+                 tlog: Any = None, queue_size: int = 4096) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError(f"signing key must be 32 bytes, got {len(signing_key)}")
+        try:
+            self._conn: Any = mavutil.mavlink_connection(
+                connection, baud=baud, source_system=system_id,
+                source_component=component_id, dialect="ardupilotmega", autoreconnect=True)
+        except Exception as exc:  # pymavlink raises bare OSError/SerialException/ValueError
+            from strata.errors import UserError
+
+            raise UserError(f"cannot open MAVLink connection {connection!r}: {exc}") from None
+        if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
+            self._conn.close()
+            raise RuntimeError("pymavlink loaded MAVLink 1; set MAVLINK20=1 before importing it")
+        self.mav: Any = self._conn.mav
+        if signing_key is not None:
+            self._conn.setup_signing(signing_key, sign_outgoing=True,
+                                     allow_unsigned_callback=None)
+        self.signing = signing_key is not None
+        self._tlog = tlog
+        self.messages: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._received = self._sent = self._dropped = self._bad = 0
+        self.on_message: Callable[[], None] | None = None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        port = getattr(self._conn, "port", None)
+        try:
+            host, p = port.getsockname()[:2]  # type: ignore[union-attr]
+        except (AttributeError, OSError):
+            return None
+        return str(host), int(p)
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("link already started")
+        self._thread = threading.Thread(target=self._receive_loop, name="strata-mavlink-rx",
+                                        daemon=True)
+        self._thread.start()
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self._conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError):
+                time.sleep(0.05)  # a serial device unplugged: pymavlink reconnects
+                continue
+            if msg is None:
+                continue
+            if msg.get_type() == "BAD_DATA":
+                self._bad += 1
+                continue
+            self._received += 1
+            if self._tlog is not None:
+                self._tlog.write(msg.get_msgbuf())
+            try:
+                self.messages.put_nowait(msg)
+            except queue.Full:
+                with contextlib.suppress(queue.Empty):
+                    self.messages.get_nowait()
+                self._dropped += 1
+                self.messages.put_nowait(msg)
+            hook = self.on_message
+            if hook is not None:
+                hook()
+
+    def send(self, msg: Any) -> None:
+        with self._send_lock:
+            self.mav.send(msg)
+            self._sent += 1
+            if self._tlog is not None:
+                self._tlog.write(msg.get_msgbuf())
+
+    def statistics(self) -> LinkStatistics:
+        return LinkStatistics(self._received, self._sent, self._dropped, self._bad, 0)
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the receiver (joined with a timeout) and close the connection."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        with contextlib.suppress(OSError):
+            self._conn.close()

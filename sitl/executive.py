@@ -172,9 +172,17 @@ class FlightLog:
         self.closed = True
         for ext, f in self._files.items():
             f.close()
-            os.replace(self._tmp[ext], self.paths[ext])
+            publish(self._tmp[ext], self.paths[ext])
         if summary is not None:
             write_json_atomic(self.summary_path, summary)
+
+
+def publish(tmp: str | os.PathLike[str], final: str | os.PathLike[str]) -> None:
+    """Rename a finished temporary file into place with the umask's normal permissions."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, final)
 
 
 def write_json_atomic(path: Path, data: Mapping[str, object]) -> None:
@@ -184,7 +192,7 @@ def write_json_atomic(path: Path, data: Mapping[str, object]) -> None:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump(_finite(data), f, indent=2, sort_keys=False)
             f.write("\n")
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -247,6 +255,8 @@ class Simulation:
         self._server: ContactServer | None = None
         self._pending: deque[ObstacleContact | AdsbContact] = deque(maxlen=MAX_PENDING_CONTACTS)
         self._events: list[SimEvent] = []
+        self._track: list[tuple[float, float, float, float]] = [
+            (initial.x_m, initial.y_m, initial.alt_amsl_m, initial.time_s)]
         self._log = log
         self._steps = 0
         self._next_sensor_s = 0.0
@@ -372,6 +382,10 @@ class Simulation:
     def events(self) -> tuple[SimEvent, ...]:
         return tuple(self._events)
 
+    def track(self) -> np.ndarray:
+        """(N, 4) array of x, y, alt AMSL, time at the log rate (for plots)."""
+        return np.asarray(self._track, dtype=float)
+
     def pending_contacts(self) -> list[ObstacleContact | AdsbContact]:
         """Contacts sensed since the last call (drained; the server gets them each step)."""
         out = list(self._pending)
@@ -415,9 +429,11 @@ class Simulation:
                 self._server.send_contacts(self.pending_contacts())
             self._server.poll(t)
         # 6. log
-        if self._log is not None and t + 1e-9 >= self._next_log_s:
+        if t + 1e-9 >= self._next_log_s:
             self._next_log_s = t + 1.0 / cfg.log_rate_hz
-            self._log_row()
+            self._track.append((state.x_m, state.y_m, state.alt_amsl_m, t))
+            if self._log is not None:
+                self._log_row()
         return collisions
 
     def _sense(self, t: float) -> None:

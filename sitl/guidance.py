@@ -62,6 +62,7 @@ GLOBAL_AMSL_FRAMES = {0, 5}
 RELATIVE_FRAMES = {3, 6}
 TERRAIN_FRAMES = {10, 11}
 NAV_CMD_MAX = 95  # MAV_CMD ids below this are navigation commands
+FLOWN_NAV_COMMANDS = frozenset(c.value for c in Cmd if c.value < NAV_CMD_MAX)
 
 
 @dataclass(frozen=True)
@@ -209,7 +210,7 @@ class Guidance:
                 return self._finish(state, reached, PlaneMode.RTL)
             if item is not self._flying:
                 self._start_item(item, state, mission)
-            if item.command < NAV_CMD_MAX and item.command in {c.value for c in Cmd}:
+            if item.command in FLOWN_NAV_COMMANDS:
                 break
             if item.command == Cmd.DO_CHANGE_SPEED and item.param2 > 0:
                 self.set_cruise_speed(item.param2)

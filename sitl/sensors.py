@@ -67,21 +67,24 @@ class OwnPose:
 
 @dataclass(frozen=True)
 class SurfaceSamples:
-    """Wall points of all obstacles, built once: points (N, 3), normals (N, 2), owner (N,)."""
+    """Wall points of all obstacles, built once: points (N, 3), normals (N, 2); obstacle k
+    owns rows spans[k][0]:spans[k][1]."""
 
     points: np.ndarray
     normals: np.ndarray
-    owner: np.ndarray
+    spans: tuple[tuple[int, int], ...]
 
     @classmethod
     def build(cls, obstacles: Sequence[Obstacle], spacing_m: float = 10.0) -> SurfaceSamples:
-        pts, nrm, own = [np.zeros((0, 3))], [np.zeros((0, 2))], [np.zeros(0, np.int64)]
-        for k, obs in enumerate(obstacles):
+        pts, nrm, spans = [np.zeros((0, 3))], [np.zeros((0, 2))], []
+        start = 0
+        for obs in obstacles:
             p, n = obs.surface_samples(spacing_m)
             pts.append(p)
             nrm.append(n)
-            own.append(np.full(len(p), k, np.int64))
-        return cls(np.concatenate(pts), np.concatenate(nrm), np.concatenate(own))
+            spans.append((start, start + len(p)))
+            start += len(p)
+        return cls(np.concatenate(pts), np.concatenate(nrm), tuple(spans))
 
 
 def ned_to_body_frd(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
@@ -138,22 +141,25 @@ def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: Surf
     own = np.array([pose.x_m, pose.y_m, pose.alt_amsl_m])
     rels: list[np.ndarray] = []
     ids: list[int] = []
-    if len(surfaces.points):
-        rel = surfaces.points - own
-        facing = np.einsum("ij,ij->i", surfaces.normals, -rel[:, :2]) > 0.0
-        mask = facing & in_sheet(pose, rel, sheet)
+    dz_max = sheet.range_m * math.sin(min(sheet.elevation_half_rad, math.pi / 2))
     for k, obs in enumerate(obstacles):
-        if obs.signed_distance_at(*own) > sheet.range_m:
+        if obs.lower_bound_distance_at(*own) > sheet.range_m:
             continue
         cx, cy, cz = obs.closest_point_m(*own)
         closest = np.array([[cx - own[0], cy - own[1], cz - own[2]]])
         chosen = [closest] if in_sheet(pose, closest, sheet)[0] else []
-        if max_points_per_obstacle > 0 and len(surfaces.points):
-            sel = np.flatnonzero(mask & (surfaces.owner == k))
-            if len(sel):
-                d = np.einsum("ij,ij->i", rel[sel], rel[sel])
-                sel = sel[np.argsort(d, kind="stable")[:max_points_per_obstacle]]
-                chosen.append(rel[sel])
+        if max_points_per_obstacle > 0:
+            lo, hi = surfaces.spans[k]
+            pts = surfaces.points[lo:hi]
+            band = np.abs(pts[:, 2] - own[2]) <= dz_max
+            rel = pts[band] - own
+            nrm = surfaces.normals[lo:hi][band]
+            facing = np.einsum("ij,ij->i", nrm, -rel[:, :2]) > 0.0
+            rel = rel[facing]
+            rel = rel[in_sheet(pose, rel, sheet)]
+            if len(rel):
+                d = np.einsum("ij,ij->i", rel, rel)
+                chosen.append(rel[np.argsort(d, kind="stable")[:max_points_per_obstacle]])
         if chosen:
             block = np.concatenate(chosen)
             rels.append(block)

@@ -6,9 +6,10 @@ raster and exact prisms), never the planner's collision code. Per step it update
 - the minimum terrain clearance (altitude AMSL − raster height below the aircraft);
 - the minimum distance to each hidden obstacle (exact 3-D distance to the prism, minus the
   aircraft's collision radius), checked along the whole step segment: the distance is
-  1-Lipschitz, so a segment whose end distances d0, d1 and length L satisfy
-  (d0 + d1 − L)/2 > the current minimum cannot improve it and is skipped; otherwise it is
-  sampled every `segment_spacing_m`;
+  1-Lipschitz, so on a segment with end distances d0, d1 and length L the minimum is at
+  least (d0 + d1 − L)/2: the segment is sampled every `segment_spacing_m` only when that
+  bound could touch, or improve the minimum by more than `tolerance_m` over the ends; an
+  obstacle whose bounding cylinder is farther than the minimum so far is skipped;
 - the minimum distance to each intruder, exact for straight relative motion over the step
   (time of closest approach τ = −(r₀·c)/(c·c), source eq. 2.4.4);
 - collision events (entering contact) with time, place and what was hit.
@@ -120,13 +121,15 @@ class TruthMonitor:
 
     def __init__(self, frame: LocalFrame, terrain: TerrainTruth | None,
                  obstacles: Sequence[Obstacle], intruders: Sequence[Intruder],
-                 own_radius_m: float, *, segment_spacing_m: float = 0.1) -> None:
+                 own_radius_m: float, *, segment_spacing_m: float = 0.1,
+                 tolerance_m: float = 0.05) -> None:
         self.frame = frame
         self.terrain = terrain
         self.obstacles = tuple(obstacles)
         self.intruders = tuple(intruders)
         self.own_radius_m = float(own_radius_m)
         self.segment_spacing_m = float(segment_spacing_m)
+        self.tolerance_m = float(tolerance_m)
         self._terrain_min = _Minimum(ObjectKind.TERRAIN, "terrain")
         self._obs_min = [_Minimum(ObjectKind.OBSTACLE, o.name) for o in self.obstacles]
         self._int_min = [_Minimum(ObjectKind.INTRUDER, i.name) for i in self.intruders]
@@ -157,15 +160,24 @@ class TruthMonitor:
                               x_m, y_m, alt_amsl_m, clearance)
         seg = 0.0 if prev is None else math.dist(prev[1:], (x_m, y_m, alt_amsl_m))
         for k, obs in enumerate(self.obstacles):
-            d1 = obs.signed_distance_at(x_m, y_m, alt_amsl_m) - r
+            rec = self._obs_min[k]
             d0 = self._prev_obs_d[k]
+            lb = obs.lower_bound_distance_at(x_m, y_m, alt_amsl_m) - r
+            if lb > rec.d + seg and lb > seg:
+                # Cannot improve the minimum nor touch on this segment: keep a lower bound.
+                self._prev_obs_d[k] = lb
+                self._in_contact[(ObjectKind.OBSTACLE, k)] = False
+                continue
+            d1 = obs.signed_distance_at(x_m, y_m, alt_amsl_m) - r
             best = (d1, t_s, x_m, y_m, alt_amsl_m)
             if prev is not None and seg > 0.0:
+                # 1-Lipschitz: the segment's minimum is >= (d0 + d1 - L) / 2.
                 bound = 0.5 * (d0 + d1 - seg)
-                if bound < max(self._obs_min[k].d, 0.0):
+                ends = min(d0, d1)
+                if (bound < rec.d and ends - bound > self.tolerance_m) or bound <= 0.0 < ends:
                     best = self._sample_segment(obs, prev, t_s, x_m, y_m, alt_amsl_m, best)
             self._prev_obs_d[k] = d1
-            self._obs_min[k].offer(*best)
+            rec.offer(*best)
             self._contact(new, ObjectKind.OBSTACLE, k, obs.name, best[0] <= 0.0, *best[1:],
                           best[0])
         for k, intr in enumerate(self.intruders):

@@ -15,6 +15,7 @@ worst interpolation error against pyproj at the lattice cell centres (tests chec
 
 from __future__ import annotations
 
+import bisect
 import enum
 import math
 from collections.abc import Sequence
@@ -334,6 +335,24 @@ class Obstacle:
         outside = np.hypot(np.maximum(dh, 0.0), np.maximum(dv, 0.0))
         return np.where((dh > 0) | (dv > 0), outside, np.maximum(dh, dv))
 
+    @cached_property
+    def bounding_circle_m(self) -> tuple[float, float, float]:
+        """(centre x, centre y, radius) of a circle containing the footprint."""
+        if self.is_cylinder:
+            return self.center_m[0], self.center_m[1], self.radius_m
+        p = self._poly
+        c = p.mean(axis=0)
+        return float(c[0]), float(c[1]), float(np.max(np.hypot(*(p - c).T)))
+
+    def lower_bound_distance_at(self, x_m: float, y_m: float, z_m: float) -> float:
+        """A cheap lower bound of `signed_distance_at` (distance to the bounding cylinder)."""
+        cx, cy, r = self.bounding_circle_m
+        dh = math.hypot(x_m - cx, y_m - cy) - r
+        dv = max(self.z_min_amsl_m - z_m, z_m - self.z_max_amsl_m)
+        if dh > 0.0 or dv > 0.0:
+            return math.hypot(max(dh, 0.0), max(dv, 0.0))
+        return max(dh, dv)
+
     def signed_distance_at(self, x_m: float, y_m: float, z_m: float) -> float:
         """Scalar `signed_distance_m` in pure Python (the per-step truth path)."""
         if self.is_cylinder:
@@ -447,27 +466,16 @@ class Intruder:
         return cls(name, icao_address, callsign, radius_m, (start_s, start_s + duration_s),
                    ((x, y, z), end))
 
-    @cached_property
-    def _t(self) -> np.ndarray:
-        return np.asarray(self.times_s, float)
-
-    @cached_property
-    def _p(self) -> np.ndarray:
-        return np.asarray(self.points_m, float)
-
     def active(self, t_s: float) -> bool:
         return self.times_s[0] <= t_s <= self.times_s[-1]
 
     def state_at(self, t_s: float) -> tuple[tuple[float, float, float],
                                             tuple[float, float, float]]:
         """(position (x, y, alt), velocity (ve, vn, vu)) at time `t_s` (clamped to the track)."""
-        t = self._t
-        k = int(np.searchsorted(t, t_s, side="right")) - 1
-        k = min(max(k, 0), len(t) - 2)
-        p0, p1 = self._p[k], self._p[k + 1]
+        t = self.times_s
+        k = min(max(bisect.bisect_right(t, t_s) - 1, 0), len(t) - 2)
+        (x0, y0, z0), (x1, y1, z1) = self.points_m[k], self.points_m[k + 1]
         dt = t[k + 1] - t[k]
-        vel = (p1 - p0) / dt
         f = min(max((t_s - t[k]) / dt, 0.0), 1.0)
-        pos = p0 + f * (p1 - p0)
-        return ((float(pos[0]), float(pos[1]), float(pos[2])),
-                (float(vel[0]), float(vel[1]), float(vel[2])))
+        return ((x0 + f * (x1 - x0), y0 + f * (y1 - y0), z0 + f * (z1 - z0)),
+                ((x1 - x0) / dt, (y1 - y0) / dt, (z1 - z0) / dt))

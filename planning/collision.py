@@ -3,16 +3,18 @@ and moving intruders (issue 3 "Collision world"; seed II-4 eqs. 2.4.4–2.4.5, l
 
 Semantics of ``points_free`` / ``segments_free`` (a safety sphere of radius ``radius_m``):
 
-- **Layers.** A point at altitude z is judged in the map's layer holding z (the lowest one
-  when two layers share a bound, like `StaMap.layer_of_altitude`). A point whose altitude is
-  in no layer is *not free*: it is outside the mapped airspace. The layer's `obstacles` are
-  already inflated by the map's safety radius, so the sphere is free iff its centre is
-  outside them (closed sets: touching is a collision). If ``radius_m`` exceeds the map's
-  inflation (`inflation_m`), the layer obstacles are buffered once by the difference at
-  construction.
-- **Domain.** The map rectangle is a wall: a centre outside it is not free. The wall is
-  shrunk by ``wall_margin_m`` (default 0, because the map's cells reach the rectangle's
-  edges and the builder decides how it treats the edge).
+- **Layers.** A point at altitude z is judged in every layer whose [z_lo, z_hi] holds z
+  (one layer, except on a bound two layers share, where it must be free in both). A point
+  whose altitude is in no layer is *not free*: it is outside the mapped airspace. Bounds
+  facing another layer's bound within ``gap_tolerance_m`` (default 1 m) are widened by it,
+  so a rounding sliver between two layers is judged in both instead of being a no-fly gap;
+  the airspace's outer ends are never widened. The layer's `obstacles` are already
+  inflated by the map's safety radius, so the sphere is free iff its centre is outside them
+  (closed sets: touching is a collision). If ``radius_m`` exceeds the map's inflation
+  (`inflation_m`), the layer obstacles are buffered once by the difference.
+- **Domain.** The map rectangle is a wall: a centre outside the rectangle shrunk by
+  ``wall_margin_m`` is not free. `from_map` infers the margin: the map's inflation radius
+  when the cells stay that far from the rectangle (the DEM builder's wall), else 0.
 - **Sensed obstacles** (`add_obstacle`, `add_box`): a polygon with a z-range, inflated on
   add by ``radius_m`` horizontally (shapely buffer) and vertically (z-range widened by r):
   a prism around the exact Minkowski sum, so the test is conservative at the prism's rims.
@@ -108,7 +110,8 @@ class CollisionWorld:
 
     def __init__(self, domain: tuple[float, float, float, float], layers: Sequence[LayerSpec],
                  radius_m: float, *, inflation_m: float | None = None,
-                 wall_margin_m: float = 0.0, backend: str = "shapely") -> None:
+                 wall_margin_m: float = 0.0, backend: str = "shapely",
+                 gap_tolerance_m: float = 1.0) -> None:
         if not np.isfinite(radius_m) or radius_m < 0:
             raise ValueError(f"radius_m must be finite and ≥ 0, got {radius_m}")
         if backend not in BACKENDS:
@@ -125,6 +128,9 @@ class CollisionWorld:
         self.inflation_m = float(radius_m if inflation_m is None else inflation_m)
         self.domain = (xmin, ymin, xmax, ymax)
         self.wall_margin_m = float(wall_margin_m)
+        if not (np.isfinite(gap_tolerance_m) and gap_tolerance_m >= 0):
+            raise ValueError(f"gap_tolerance_m must be ≥ 0, got {gap_tolerance_m}")
+        self.gap_tolerance_m = float(gap_tolerance_m)
         self.backend_name = backend
         extra = max(0.0, self.radius_m - self.inflation_m)
         self._layers = tuple(
@@ -139,6 +145,7 @@ class CollisionWorld:
         self._sensed_backend: dict[str, PreparedShapelyBackend] = {}
         self._ids = itertools.count(1)
         self._intruders = IntruderSet.of([])
+        self._lo_eff, self._hi_eff = self._effective_bounds()
         self._airspace = self._merge_intervals()
         self._n_point = 0
         self._n_segment = 0
@@ -148,12 +155,14 @@ class CollisionWorld:
     # ----------------------------------------------------------------- construction
     @classmethod
     def from_map(cls, sta_map: object, radius_m: float | None = None, *,
-                 wall_margin_m: float = 0.0, backend: str = "shapely") -> CollisionWorld:
+                 wall_margin_m: float | None = None, backend: str = "shapely",
+                 gap_tolerance_m: float = 1.0) -> CollisionWorld:
         """The world of an `sta_maps.model.StaMap`; `radius_m` defaults to its inflation.
 
         The map's inflation radius is read from its build parameters (the first of
         ``safety_radius_m``, ``radius_m``, ``inflation_m``, ``inflate_m``); when it is absent
-        the map is taken to be inflated by `radius_m`.
+        the map is taken to be inflated by `radius_m`. `wall_margin_m` None infers the wall
+        (module docstring).
         """
         params = getattr(sta_map, "params", {}) or {}
         inflation = next((float(params[k]) for k in _INFLATION_KEYS if k in params), None)
@@ -161,10 +170,22 @@ class CollisionWorld:
             if inflation is None:
                 raise ValueError("the map states no safety radius; pass radius_m")
             radius_m = inflation
+        if wall_margin_m is None:
+            wall_margin_m = 0.0
+            geom = np.asarray(sta_map.cell_geom)  # type: ignore[attr-defined]
+            if inflation and geom.size:
+                xmin, ymin, xmax, ymax = sta_map.domain  # type: ignore[attr-defined]
+                slack = 1e-6 * max(xmax - xmin, ymax - ymin) + 1e-3
+                inside = (geom[:, 0].min() >= xmin + inflation - slack
+                          and geom[:, 1].max() <= xmax - inflation + slack
+                          and geom[:, 2:].min() >= ymin + inflation - slack
+                          and geom[:, 2:].max() <= ymax - inflation + slack)
+                wall_margin_m = inflation if inside else 0.0
         layers = [LayerSpec(float(la.z_lo_m), float(la.z_hi_m), la.obstacles)
                   for la in sta_map.layers]  # type: ignore[attr-defined]
         return cls(tuple(sta_map.domain), layers, radius_m,  # type: ignore[attr-defined]
-                   inflation_m=inflation, wall_margin_m=wall_margin_m, backend=backend)
+                   inflation_m=inflation, wall_margin_m=wall_margin_m, backend=backend,
+                   gap_tolerance_m=gap_tolerance_m)
 
     @classmethod
     def from_layers(cls, domain: tuple[float, float, float, float],
@@ -176,6 +197,19 @@ class CollisionWorld:
         return cls(domain, specs, radius_m, inflation_m=0.0 if inflate else radius_m,
                    **kwargs)  # type: ignore[arg-type]
 
+    def _effective_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Layer bounds widened by the gap tolerance only where they face another layer's
+        bound (a sliver between layers left by rounding), never at the airspace's ends."""
+        tol = self.gap_tolerance_m
+        lo, hi = self._z_lo.copy(), self._z_hi.copy()
+        for k in range(len(self._layers)):
+            others = np.arange(len(self._layers)) != k
+            if np.any(np.abs(self._z_hi[others] - self._z_lo[k]) <= tol):
+                lo[k] -= tol
+            if np.any(np.abs(self._z_lo[others] - self._z_hi[k]) <= tol):
+                hi[k] += tol
+        return lo, hi
+
     def _merge_intervals(self) -> np.ndarray:
         """Disjoint (lo, hi) intervals of mapped airspace, sorted."""
         if not self._layers:
@@ -183,7 +217,7 @@ class CollisionWorld:
         order = np.argsort(self._z_lo)
         merged: list[list[float]] = []
         for k in order:
-            lo, hi = self._z_lo[k], self._z_hi[k]
+            lo, hi = self._lo_eff[k], self._hi_eff[k]
             if merged and lo <= merged[-1][1]:
                 merged[-1][1] = max(merged[-1][1], hi)
             else:
@@ -258,7 +292,13 @@ class CollisionWorld:
         if not self._layers:
             return np.full(z.shape, -1, np.int64)
         inside = (z[:, None] >= self._z_lo[None, :]) & (z[:, None] <= self._z_hi[None, :])
-        return np.where(inside.any(axis=1), np.argmax(inside, axis=1), -1)
+        out = np.where(inside.any(axis=1), np.argmax(inside, axis=1), -1)
+        gap = out < 0
+        if gap.any():  # a sliver between two layers: the lowest widened layer
+            near = ((z[gap, None] >= self._lo_eff[None, :])
+                    & (z[gap, None] <= self._hi_eff[None, :]))
+            out[gap] = np.where(near.any(axis=1), np.argmax(near, axis=1), -1)
+        return out
 
     def _inside_wall(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         xmin, ymin, xmax, ymax = self.domain
@@ -303,12 +343,15 @@ class CollisionWorld:
         p = _as_xyz("xyz", xyz)
         self._n_point += p.shape[0]
         free = self._inside_wall(p[:, 0], p[:, 1])
-        layer = self.layer_index(p[:, 2])
-        free &= layer >= 0
+        z = p[:, 2]
+        in_any = np.zeros(p.shape[0], bool)
         for k, backend in enumerate(self._static):
-            idx = np.flatnonzero(free & (layer == k))
+            in_k = (z >= self._lo_eff[k]) & (z <= self._hi_eff[k])
+            in_any |= in_k
+            idx = np.flatnonzero(free & in_k)
             if idx.size:
                 free[idx] = ~backend.points_blocked(p[idx, 0], p[idx, 1])
+        free &= in_any
         if self._sensed and free.any():
             idx = np.flatnonzero(free)
             free[idx] = ~self._sensed_points_blocked(p[idx])
@@ -338,7 +381,8 @@ class CollisionWorld:
         free &= covered
         dz = b[:, 2] - a[:, 2]
         for k, backend in enumerate(self._static):
-            lo, hi = self._z_lo[k], self._z_hi[k]
+            # Effective bounds: near a shared bound a piece is judged in both layers.
+            lo, hi = self._lo_eff[k], self._hi_eff[k]
             with np.errstate(divide="ignore", invalid="ignore"):
                 s_lo = np.where(dz != 0, (lo - a[:, 2]) / dz, 0.0)
                 s_hi = np.where(dz != 0, (hi - a[:, 2]) / dz, 1.0)

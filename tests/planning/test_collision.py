@@ -258,3 +258,31 @@ def test_world_from_an_sta_map_uses_its_inflation() -> None:
     assert w.points_free(c).all()
     w2 = CollisionWorld.from_map(sta, 35.0)
     assert w2.points_free(pts).tolist() == [False, False, False]
+
+
+def test_a_sliver_between_layers_is_judged_in_both_not_a_gap() -> None:
+    layers = [(100.0, 200.0, shapely.Polygon()), (200.1, 300.0, shapely.box(0, 0, 50, 50))]
+    w = CollisionWorld.from_layers(DOMAIN, layers, R)
+    assert w.points_free(np.array([[500.0, 300.0, 200.05]]))[0]
+    assert not w.points_free(np.array([[40.0, 40.0, 199.5]]))[0]  # near the upper layer
+    assert w.points_free(np.array([[40.0, 40.0, 150.0]]))[0]
+    assert w.segments_free(np.array([[500.0, 300.0, 150.0]]), np.array([[600.0, 300.0, 250.0]]))[0]
+    strict = CollisionWorld.from_layers(DOMAIN, layers, R, gap_tolerance_m=0.0)
+    assert not strict.points_free(np.array([[500.0, 300.0, 200.05]]))[0]
+    assert not strict.segments_free(np.array([[500.0, 300.0, 150.0]]),
+                                    np.array([[600.0, 300.0, 250.0]]))[0]
+    # The airspace's outer ends are not widened.
+    assert not w.points_free(np.array([[500.0, 300.0, 99.9], [500.0, 300.0, 300.1]])).any()
+
+
+def test_world_from_a_built_map_infers_the_wall() -> None:
+    from sta_maps import build_from_polygons
+
+    sta = build_from_polygons(DOMAIN, [(100.0, 200.0, shapely.box(300, 200, 400, 400))], R)
+    w = CollisionWorld.from_map(sta)
+    assert w.radius_m == R and w.wall_margin_m == R
+    pts = np.array([[R / 2, 300.0, 150.0], [2 * R, 300.0, 150.0], [350.0, 300.0, 150.0],
+                    [300.0 - R / 2, 300.0, 150.0]])
+    assert w.points_free(pts).tolist() == [False, True, False, False]
+    c = np.column_stack([sta.cell_centroid, np.full(sta.n_cells, 150.0)])
+    assert w.points_free(c).all()

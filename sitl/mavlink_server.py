@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from sitl.contacts import AdsbContact, ObstacleContact
-from sitl.core import AutopilotCore, MissionItem, PlaneMode
+from sitl.core import AutopilotCore, MissionItem, PlaneMode, VehicleSnapshot
 from sitl.mission_protocol import (
     AckIn,
     Action,
@@ -131,6 +131,8 @@ DEFAULT_STREAM_RATES_HZ: Mapping[Msg, float] = {
     Msg.ATTITUDE: 10.0, Msg.VFR_HUD: 4.0, Msg.MISSION_CURRENT: 1.0, Msg.HOME_POSITION: 0.2,
 }
 MAX_MESSAGES_PER_POLL = 500
+_SNAPSHOT_MESSAGES = frozenset({Msg.SYSTEM_TIME, Msg.GLOBAL_POSITION_INT,
+                                Msg.ATTITUDE, Msg.VFR_HUD})
 
 
 @runtime_checkable
@@ -335,8 +337,8 @@ class MavlinkServer:
     def _send_action(self, action: Action) -> None:
         self._out(encode_mission_action(self._mav, action))
 
-    def _encode(self, msg_id: Msg) -> Any | None:
-        """Build one telemetry message from the core's state (None if unknown)."""
+    def _encode(self, msg_id: Msg, snap: VehicleSnapshot | None = None) -> Any | None:
+        """Build one telemetry message from the core's state (`snap`: this step's snapshot)."""
         mav = self._mav
         core = self._core
         if msg_id is Msg.HEARTBEAT:
@@ -364,11 +366,11 @@ class MavlinkServer:
             return self._mission_current()
         if msg_id is Msg.EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(0, 0)
-        s = core.snapshot()
         if msg_id is Msg.SYS_STATUS:
             sensors = 0x0020_FC2F  # gyro, accel, mag, baro, gps, diff-pressure, rate/attitude
             return mav.sys_status_encode(sensors, sensors, sensors, 100, 12_600, -1, 100,
                                          0, 0, 0, 0, 0, 0)
+        s = snap if snap is not None else core.snapshot()
         if msg_id is Msg.SYSTEM_TIME:
             return mav.system_time_encode(int(time.time() * 1e6), s.time_boot_ms & 0xFFFFFFFF)
         if msg_id is Msg.GLOBAL_POSITION_INT:
@@ -405,12 +407,15 @@ class MavlinkServer:
                                                 int(self._core.mode is PlaneMode.AUTO))
 
     def _stream(self, now_s: float) -> None:
+        snap: VehicleSnapshot | None = None  # one snapshot per poll, taken only if needed
         for msg_id, interval in self._interval_s.items():
             if interval <= 0:
                 continue
             due = self._due_s.get(msg_id)
             if due is None or now_s >= due:
-                msg = self._encode(msg_id)
+                if snap is None and msg_id in _SNAPSHOT_MESSAGES:
+                    snap = self._core.snapshot()
+                msg = self._encode(msg_id, snap)
                 if msg is not None:
                     self._out(msg)
                 # keep the schedule (no drift); skip ahead if we fell more than a period behind

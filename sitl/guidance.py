@@ -15,10 +15,11 @@ and ArduPlane mode/command logic, not copied):
   aircraft passes the line through the waypoint perpendicular to the leg. A per-item
   acceptance radius (param2) overrides it.
 - Vertical (TECS-like): the altitude demand glides linearly along each leg (ArduPlane's
-  glide slope); climb-rate demand = error / TECS_TIME_CONST, limited by the airframe's
-  flight-path angles; airspeed demand is cruise (or DO_CHANGE_SPEED), with underspeed
-  protection giving airspeed priority over climb; the reported throttle is the specific
-  total energy rate demand scaled to the airframe.
+  glide slope; `immediate_climb` = its IMMEDIATE_CLIMB_IN_AUTO option climbs at once);
+  climb-rate demand = error / TECS_TIME_CONST, limited by the airframe's flight-path
+  angles; airspeed demand is cruise (or DO_CHANGE_SPEED), with underspeed protection giving
+  airspeed priority over climb; the reported throttle is the specific total energy rate
+  demand scaled to the airframe.
 - Modes: AUTO (the mission; at its end → RTL, as ArduPlane), GUIDED (fly to the
   DO_REPOSITION point and loiter there), LOITER/CIRCLE (loiter where the mode was entered),
   RTL (home at RTL altitude, then loiter).
@@ -76,6 +77,7 @@ class GuidanceParams:
     rtl_alt_rel_m: float = 100.0  # RTL_ALTITUDE (negative: keep the current altitude)
     altitude_time_constant_s: float = 5.0  # TECS_TIME_CONST
     airspeed_cruise_mps: float | None = None  # AIRSPEED_CRUISE (None: the airframe's)
+    immediate_climb: bool = False  # FLIGHT_OPTIONS IMMEDIATE_CLIMB_IN_AUTO: no climb slope
 
 
 @dataclass(frozen=True)
@@ -388,7 +390,8 @@ class Guidance:
             reached = wp_dist <= accept or past
         if alt_override is not None:
             alt_dem = alt_override
-        elif origin is not None and ab_len > 1.0:
+        elif (origin is not None and ab_len > 1.0
+              and not (self.params.immediate_climb and tgt.alt > origin.alt)):
             remaining = min(max(1.0 - along / ab_len, 0.0), 1.0)
             alt_dem = tgt.alt + (origin.alt - tgt.alt) * remaining
         else:

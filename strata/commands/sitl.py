@@ -156,8 +156,11 @@ def _print_summary(sim: Any, verdict: Any, stats: Any, out: Path, png: Path | No
     t = verdict.terrain
     print(f"min terrain clearance {t.min_distance_m:.1f} m at t={t.time_s:.1f} s")
     for rec in verdict.obstacles + verdict.intruders:
-        print(f"min distance to {rec.kind.value} '{rec.name}': {rec.min_distance_m:.1f} m at "
-              f"t={rec.time_s:.1f} s")
+        if math.isfinite(rec.min_distance_m):
+            print(f"min distance to {rec.kind.value} '{rec.name}': {rec.min_distance_m:.1f} m "
+                  f"at t={rec.time_s:.1f} s")
+        else:
+            print(f"{rec.kind.value} '{rec.name}': never active during the flight")
     if verdict.collisions:
         for ev in verdict.collisions:
             print(f"COLLISION with {ev.kind.value} '{ev.name}' at t={ev.time_s:.2f} s, "

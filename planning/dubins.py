@@ -296,7 +296,7 @@ def _words_normalised(d: float, alpha: float,
             out.append((Word.LSL, _mod2pi(beta - alpha), 0.0, 0.0))
         else:
             th = math.atan2(cb - ca, d + sa - sb)
-            out.append((Word.LSL, _mod2pi(th - alpha), math.sqrt(max(tmp, 0.0)),
+            out.append((Word.LSL, _mod2pi(th - alpha), math.hypot(cb - ca, d + sa - sb),
                         _mod2pi(beta - th)))
     tmp = 2.0 + d * d - 2.0 * (cab - d * (sb - sa))
     if tmp >= _ZERO:
@@ -304,7 +304,7 @@ def _words_normalised(d: float, alpha: float,
             out.append((Word.RSR, _mod2pi(alpha - beta), 0.0, 0.0))
         else:
             th = math.atan2(ca - cb, d - sa + sb)
-            out.append((Word.RSR, _mod2pi(alpha - th), math.sqrt(max(tmp, 0.0)),
+            out.append((Word.RSR, _mod2pi(alpha - th), math.hypot(ca - cb, d - sa + sb),
                         _mod2pi(th - beta)))
     tmp = -2.0 + d * d + 2.0 * (cab + d * (sa + sb))
     if tmp >= _ZERO:
@@ -385,21 +385,36 @@ def shortest(start: Sequence[float], goal: Sequence[float], radius_m: float) -> 
     return _build(s, g, word, (t * r, p * r, q * r), radii)
 
 
+def shortest_length_m(start: Sequence[float], goal: Sequence[float], radius_m: float) -> float:
+    """Length (m) of the shortest equal-radius Dubins path, without building the path.
+
+    The metric a planner needs (what OMPL's `DubinsStateSpace.distance` returns).
+    """
+    r = _check_radius(radius_m)
+    words = _words_normalised(*_normalise(start, goal, r))
+    return r * min(t + p + q for _, t, p, q in words)
+
+
 # --------------------------------------------------------------------------- batched
 
 
 def _mod2pi_np(x: np.ndarray) -> np.ndarray:
-    xm = np.mod(x, TWO_PI)
-    xm[(TWO_PI - xm < _SNAP) | ((x < 0.0) & (x > _ZERO))] = 0.0
-    return xm
+    xm = x - TWO_PI * np.floor(x * (1.0 / TWO_PI))
+    # One test covers tiny negatives (xm just below 2π) and rounding up to 2π itself.
+    return np.where(TWO_PI - xm < _SNAP, 0.0, xm)
 
 
-def _all_words_chunk(start: np.ndarray, goal: np.ndarray,
-                     inv_r: float) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised (t, p, q) of the six words for one chunk: (6, n, 3); missing words inf."""
+def _all_words_chunk(start: np.ndarray, goal: np.ndarray, inv_r: float) -> np.ndarray:
+    """Normalised (t, p, q) of the six words for one chunk: (6, 3, n); missing words inf.
+
+    Mask-free: every word is evaluated on the whole chunk (invalid square roots and arc
+    cosines are clamped, then the word's lengths replaced by inf), which is faster in numpy
+    than gathering the valid subset.
+    """
     dx = goal[:, 0] - start[:, 0]
     dy = goal[:, 1] - start[:, 1]
-    d = np.hypot(dx, dy) * inv_r
+    # sqrt of squares, not np.hypot: hypot's overflow care costs ~50 ns per element here.
+    d = np.sqrt(dx * dx + dy * dy) * inv_r
     th0 = np.arctan2(dy, dx)
     alpha = _mod2pi_np(start[:, 2] - th0)
     beta = _mod2pi_np(goal[:, 2] - th0)
@@ -407,71 +422,60 @@ def _all_words_chunk(start: np.ndarray, goal: np.ndarray,
     cab = ca * cb + sa * sb
     d2 = d * d
     n = d.size
-    tpq = np.full((6, n, 3), np.inf)
+    tpq = np.empty((6, 3, n))
     smsb = sa - sb
     cbmca = cb - ca
-    # LSL and LRL share the angle θ of (cb − ca, d + sa − sb); RSR and RLR of its negative x.
+    tiny = _COINCIDENT * (1.0 + d)
+    # LSL and LRL share the angle θ of (cb − ca, d + sa − sb); RSR and RLR of (ca − cb, …).
+    # LSL/RSR always exist; p is the norm of the same vector (the centres' distance / R).
+    # On one circle (norm ≈ 0) the atan2 of two rounding residues is meaningless: one arc.
+    cb2 = cbmca * cbmca
+    p_l = np.sqrt(cb2 + (d + smsb) ** 2)
     th_l = np.arctan2(cbmca, d + smsb)
+    one = p_l < tiny
+    tpq[0, 0] = np.where(one, _mod2pi_np(beta - alpha), _mod2pi_np(th_l - alpha))
+    tpq[0, 1] = np.where(one, 0.0, p_l)
+    tpq[0, 2] = np.where(one, 0.0, _mod2pi_np(beta - th_l))
+    p_r = np.sqrt(cb2 + (d - smsb) ** 2)
     th_r = np.arctan2(-cbmca, d - smsb)
-    tmp = 2.0 + d2 - 2.0 * (cab - d * smsb)
-    ok = tmp >= _ZERO
-    tpq[0, ok, 0] = _mod2pi_np(th_l[ok] - alpha[ok])
-    tpq[0, ok, 1] = np.sqrt(np.maximum(tmp[ok], 0.0))
-    tpq[0, ok, 2] = _mod2pi_np(beta[ok] - th_l[ok])
-    tmp = 2.0 + d2 - 2.0 * (cab + d * smsb)
-    ok = tmp >= _ZERO
-    tpq[1, ok, 0] = _mod2pi_np(alpha[ok] - th_r[ok])
-    tpq[1, ok, 1] = np.sqrt(np.maximum(tmp[ok], 0.0))
-    tpq[1, ok, 2] = _mod2pi_np(th_r[ok] - beta[ok])
+    one = p_r < tiny
+    tpq[1, 0] = np.where(one, _mod2pi_np(alpha - beta), _mod2pi_np(alpha - th_r))
+    tpq[1, 1] = np.where(one, 0.0, p_r)
+    tpq[1, 2] = np.where(one, 0.0, _mod2pi_np(th_r - beta))
     spsb = sa + sb
     capcb = ca + cb
     tmp = -2.0 + d2 + 2.0 * (cab + d * spsb)
-    ok = tmp >= _ZERO
-    p = np.sqrt(np.maximum(tmp[ok], 0.0))
-    th = np.arctan2(-capcb[ok], d[ok] + spsb[ok]) - np.arctan2(-2.0, p)
-    tpq[2, ok, 0] = _mod2pi_np(th - alpha[ok])
-    tpq[2, ok, 1] = p
-    tpq[2, ok, 2] = _mod2pi_np(th - beta[ok])
+    p = np.sqrt(np.maximum(tmp, 0.0))
+    th = np.arctan2(-capcb, d + spsb) - np.arctan2(-2.0, p)
+    bad = tmp < _ZERO
+    tpq[2, 0] = np.where(bad, np.inf, _mod2pi_np(th - alpha))
+    tpq[2, 1] = p
+    tpq[2, 2] = _mod2pi_np(th - beta)
     tmp = d2 - 2.0 + 2.0 * (cab - d * spsb)
-    ok = tmp >= _ZERO
-    p = np.sqrt(np.maximum(tmp[ok], 0.0))
-    th = np.arctan2(capcb[ok], d[ok] - spsb[ok]) - np.arctan2(2.0, p)
-    tpq[3, ok, 0] = _mod2pi_np(alpha[ok] - th)
-    tpq[3, ok, 1] = p
-    tpq[3, ok, 2] = _mod2pi_np(beta[ok] - th)
+    p = np.sqrt(np.maximum(tmp, 0.0))
+    th = np.arctan2(capcb, d - spsb) - np.arctan2(2.0, p)
+    bad = tmp < _ZERO
+    tpq[3, 0] = np.where(bad, np.inf, _mod2pi_np(alpha - th))
+    tpq[3, 1] = p
+    tpq[3, 2] = _mod2pi_np(beta - th)
     base = 6.0 - d2 + 2.0 * cab
     tmp = 0.125 * (base + 2.0 * d * smsb)
-    ok = np.abs(tmp) < 1.0
-    if np.any(ok):
-        p = TWO_PI - np.arccos(tmp[ok])
-        t = _mod2pi_np(alpha[ok] - th_r[ok] + 0.5 * p)
-        tpq[4, ok, 0] = t
-        tpq[4, ok, 1] = p
-        tpq[4, ok, 2] = _mod2pi_np(alpha[ok] - beta[ok] - t + p)
+    p = TWO_PI - np.arccos(np.clip(tmp, -1.0, 1.0))
+    t = _mod2pi_np(alpha - th_r + 0.5 * p)
+    tpq[4, 0] = np.where(np.abs(tmp) < 1.0, t, np.inf)
+    tpq[4, 1] = p
+    tpq[4, 2] = _mod2pi_np(alpha - beta - t + p)
     tmp = 0.125 * (base - 2.0 * d * smsb)
-    ok = np.abs(tmp) < 1.0
-    if np.any(ok):
-        p = TWO_PI - np.arccos(tmp[ok])
-        t = _mod2pi_np(th_l[ok] - alpha[ok] + 0.5 * p)
-        tpq[5, ok, 0] = t
-        tpq[5, ok, 1] = p
-        tpq[5, ok, 2] = _mod2pi_np(beta[ok] - alpha[ok] - t + p)
-    # LSL/RSR on one circle (the goal lies on the start's turning circle): the closed form's
-    # atan2 of two rounding residues would pick an arbitrary line direction.
-    tiny = _COINCIDENT * (1.0 + d)
-    one = np.hypot(cbmca, d + smsb) < tiny
-    if np.any(one):
-        tpq[0, one] = np.column_stack([_mod2pi_np(beta[one] - alpha[one]),
-                                       np.zeros(int(one.sum())), np.zeros(int(one.sum()))])
-    one = np.hypot(cbmca, d - smsb) < tiny
-    if np.any(one):
-        tpq[1, one] = np.column_stack([_mod2pi_np(alpha[one] - beta[one]),
-                                       np.zeros(int(one.sum())), np.zeros(int(one.sum()))])
+    p = TWO_PI - np.arccos(np.clip(tmp, -1.0, 1.0))
+    t = _mod2pi_np(th_l - alpha + 0.5 * p)
+    tpq[5, 0] = np.where(np.abs(tmp) < 1.0, t, np.inf)
+    tpq[5, 1] = p
+    tpq[5, 2] = _mod2pi_np(beta - alpha - t + p)
     same = (d < _EPS) & (np.abs(alpha - beta) < _EPS)
     if np.any(same):
-        tpq[:, same, :] = np.inf
-        tpq[0, same, :] = 0.0
-    return tpq, d
+        tpq[:, :, same] = np.inf
+        tpq[0, :, same] = 0.0
+    return tpq
 
 
 def _as_poses(a: np.ndarray, name: str) -> np.ndarray:
@@ -497,9 +501,9 @@ def all_words_batch(start: np.ndarray, goal: np.ndarray,
     params = np.empty((n, 6, 3))
     for lo in range(0, n, _BATCH_CHUNK):
         hi = min(lo + _BATCH_CHUNK, n)
-        tpq, _ = _all_words_chunk(s[lo:hi], g[lo:hi], 1.0 / r)
-        params[lo:hi] = np.transpose(tpq, (1, 0, 2)) * r
-        lengths[lo:hi] = tpq.sum(axis=2).T * r
+        tpq = _all_words_chunk(s[lo:hi], g[lo:hi], 1.0 / r)
+        params[lo:hi] = np.transpose(tpq, (2, 0, 1)) * r
+        lengths[lo:hi] = tpq.sum(axis=1).T * r
     return lengths, params
 
 
@@ -522,13 +526,20 @@ def shortest_batch(start: np.ndarray, goal: np.ndarray,
     params = np.empty((n, 3))
     for lo in range(0, n, _BATCH_CHUNK):
         hi = min(lo + _BATCH_CHUNK, n)
-        tpq, _ = _all_words_chunk(s[lo:hi], g[lo:hi], 1.0 / r)
-        tot = tpq[:, :, 0] + tpq[:, :, 1] + tpq[:, :, 2]
-        best = np.argmin(tot, axis=0)
+        tpq = _all_words_chunk(s[lo:hi], g[lo:hi], 1.0 / r)
+        tot = tpq[:, 0] + tpq[:, 1] + tpq[:, 2]  # (6, n); inf where a word does not exist
+        # Running minimum over the six rows: faster than argmin along the short axis, and
+        # ties keep the first word as argmin would.
+        best = np.zeros(hi - lo, np.int8)
+        cur = tot[0].copy()
+        for k in range(1, 6):
+            better = tot[k] < cur
+            np.copyto(cur, tot[k], where=better)
+            best[better] = k
         cols = np.arange(hi - lo)
-        lengths[lo:hi] = tot[best, cols] * r
+        lengths[lo:hi] = cur * r
         words[lo:hi] = best
-        params[lo:hi] = tpq[best, cols, :] * r
+        params[lo:hi] = tpq[best, :, cols] * r
     return lengths, words, params
 
 

@@ -144,7 +144,7 @@ class TerrainTruth:
         w, h = self._cols, self._rows
         cols = np.concatenate([t * w, np.full_like(t, w), t[::-1] * w, np.zeros_like(t)])
         rows = np.concatenate([np.zeros_like(t), t * h, np.full_like(t, h), t[::-1] * h])
-        ex, ey = transform * (cols, rows)
+        ex, ey = transform @ (cols, rows)
         lx, ly = self._from_raster.transform(np.asarray(ex), np.asarray(ey))
         lx, ly = np.asarray(lx), np.asarray(ly)
         pad = 2.0 * lut_spacing_m

@@ -337,8 +337,10 @@ def _plan_text(m: Mission) -> str:
         "geoFence": m.extra.get("geoFence", {"circles": [], "polygons": [], "version": 2}),
         "groundStation": m.extra.get("groundStation", "Strata"),
         "mission": {
-            "cruiseSpeed": m.cruise_speed_mps, "firmwareType": m.firmware_type,
-            "globalPlanAltitudeMode": global_mode, "hoverSpeed": m.hover_speed_mps,
+            # QGroundControl reads both speeds as numbers: write its defaults when unset.
+            "cruiseSpeed": 15.0 if m.cruise_speed_mps is None else m.cruise_speed_mps,
+            "firmwareType": m.firmware_type, "globalPlanAltitudeMode": global_mode,
+            "hoverSpeed": 5.0 if m.hover_speed_mps is None else m.hover_speed_mps,
             "items": items,
             "plannedHomePosition": ([home.lat_deg, home.lon_deg, home.alt_m]
                                     if home is not None else None),

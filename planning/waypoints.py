@@ -36,6 +36,16 @@ from planning.routes import CellRoute, RouteGraph, TransitionKind, locate_cells
 from sta_maps.model import StaMap
 
 
+class EndpointError(ValueError):
+    """A route query's start or goal (or altitude) is unusable; the message says which and
+    where. `which` is "start", "goal" or "altitude"; `where` the local position text."""
+
+    def __init__(self, message: str, which: str = "altitude", where: str = "") -> None:
+        super().__init__(message)
+        self.which = which
+        self.where = where
+
+
 class WaypointKind(enum.Enum):
     START = "start"
     GOAL = "goal"
@@ -227,24 +237,28 @@ def route_options(sta_map: StaMap, world: CollisionWorld, start_xy: Sequence[flo
                   exclude_portals: Sequence[int] = ()) -> tuple[RouteOption, ...]:
     """Ranked alternatives from `start_xy` to `goal_xy` at `alt_amsl_m` (its layer).
 
-    Raises ValueError naming the altitude, or which point is outside the map or not free;
-    returns an empty tuple when no route exists."""
+    Raises `EndpointError` naming the altitude, or which point is outside the map or not
+    free; returns an empty tuple when no route exists."""
     layer = sta_map.layer_of_altitude(alt_amsl_m)
     if layer is None:
         bounds = ", ".join(f"[{la.z_lo_m:g}, {la.z_hi_m:g}]" for la in sta_map.layers)
-        raise ValueError(f"altitude {alt_amsl_m:g} m AMSL is in no layer of the map ({bounds})")
+        raise EndpointError(f"altitude {alt_amsl_m:g} m AMSL is in no layer of the map "
+                            f"({bounds})")
     pts = np.array([start_xy, goal_xy], float)
     free = world.points_free(np.column_stack([pts, np.full(2, float(alt_amsl_m))]))
     cells = locate_cells(sta_map, pts, layer)
     for name, i in (("start", 0), ("goal", 1)):
         x, y = pts[i]
         xmin, ymin, xmax, ymax = sta_map.domain
+        where = f"({x:.0f}, {y:.0f}) m"
         if not (xmin <= x <= xmax and ymin <= y <= ymax):
-            raise ValueError(f"{name} ({x:.0f}, {y:.0f}) m is outside the map "
-                             f"({xmin:.0f}..{xmax:.0f}, {ymin:.0f}..{ymax:.0f}) m")
+            raise EndpointError(f"{name} {where} is outside the map "
+                                f"({xmin:.0f}..{xmax:.0f}, {ymin:.0f}..{ymax:.0f}) m",
+                                name, where)
         if not free[i] or cells[i] < 0:
-            raise ValueError(f"{name} ({x:.0f}, {y:.0f}) m at {alt_amsl_m:g} m AMSL is inside "
-                             f"an obstacle of layer {layer}")
+            raise EndpointError(f"{name} {where} at {alt_amsl_m:g} m AMSL is inside an "
+                                f"obstacle of layer {layer} (or its safety margin)", name,
+                                where)
     g = graph if graph is not None else RouteGraph(sta_map, [layer])
     routes = g.k_shortest(int(cells[0]), int(cells[1]), k, exclude_cells=exclude_cells,
                           exclude_portals=exclude_portals)

@@ -1,22 +1,285 @@
 """`strata route`, `strata mission`, and the benchmarks `strata bench collision` / `routes`.
 
 `route` lists ranked alternative cell routes between two positions of one layer of an STA
-map; `mission` turns the best into a flyable mission file (QGroundControl `.plan` or
-`QGC WPL 110` `.waypoints`) and optionally the sampled trajectory. Heavy modules are imported
-inside the handlers.
+map (other layers through the climb cone when the layer has none); `mission` turns the best
+flyable one into a mission file (QGroundControl `.plan` or `QGC WPL 110` `.waypoints`, by
+extension) and optionally writes the sampled trajectory (GeoJSON LineString or CSV). Heavy
+modules are imported inside the handlers.
+
+Exit status: 0 success, 2 bad input (one line on stderr), 3 no route / no flyable
+trajectory (`NoRouteError`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+from typing import Any
 
-from strata.errors import UserError
+from strata.errors import NoRouteError, UserError
 
 _DEFAULT_DEM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dem" / \
     "grand_canyon_toroweap.tif"
+ORDER = 20
+
+
+def _latlon(text: str) -> tuple[float, float]:
+    """argparse type: "LAT,LON" in degrees."""
+    parts = text.replace(" ", "").split(",")
+    try:
+        lat, lon = (float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LAT,LON in degrees, e.g. "
+                                         f"36.21,-113.05") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(lat + lon)):
+        raise argparse.ArgumentTypeError(f"{text!r}: latitude must be in [-90, 90] and "
+                                         f"longitude in [-180, 180]")
+    return lat, lon
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", help="STA map (.sta)")
+    p.add_argument("--from", dest="start", type=_latlon, required=True, metavar="LAT,LON",
+                   help="start position (degrees); use --from=-35.3,149.1 for a negative "
+                        "latitude")
+    p.add_argument("--to", dest="goal", type=_latlon, required=True, metavar="LAT,LON",
+                   help="goal position (degrees)")
+    p.add_argument("--alt", type=float, required=True, help="cruise altitude, metres AMSL "
+                   "(selects the layer)")
+    p.add_argument("--k", type=int, default=5, help="alternatives to compute (default 5)")
+    p.add_argument("--rank", choices=["length", "safety"], default="length",
+                   help="rank by path length or by the swept safety circle")
+    p.add_argument("--simplify", choices=["visibility", "seed", "none"],
+                   default="visibility",
+                   help="Algorithm 4 variant: collision-checked (default), the seed's "
+                        "x-direction rule, or none")
+    p.add_argument("--max-climb", type=float, default=6.0, metavar="DEG",
+                   help="max flight-path angle for a layer change (climb cone), degrees")
+    p.add_argument("--no-layer-change", action="store_true",
+                   help="stay on the layer of --alt even if it has no route")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    r = subparsers.add_parser(
+        "route", help="ranked alternative cell routes between two positions of an STA map",
+        description="k shortest simple cell routes (Yen) on the layer of --alt, their "
+                    "waypoints (centroid → pinch point → centroid, Algorithm 4), lengths "
+                    "and safety figures (swept safety-circle overlap, clearance).")
+    _common(r)
+    r.add_argument("--airspeed", type=float, default=25.0,
+                   help="airspeed for the climb cone (m/s, default 25)")
+    r.set_defaults(func=_route)
+    m = subparsers.add_parser(
+        "mission", help="a flyable mission file (.plan / .waypoints) between two positions",
+        description="Plans the best route, a Dubins/ODE trajectory through its waypoints "
+                    "checked against the map, and writes MAV_CMD_NAV_WAYPOINT items in "
+                    "MAV_FRAME_GLOBAL (altitude AMSL).")
+    _common(m)
+    m.add_argument("--airspeed", type=float, required=True, help="airspeed (m/s)")
+    m.add_argument("--max-bank", type=float, required=True, metavar="DEG",
+                   help="maximum bank angle (degrees)")
+    m.add_argument("-o", "--output", required=True,
+                   help="mission file: .plan (QGroundControl) or .waypoints (QGC WPL 110)")
+    m.add_argument("--trajectory", default=None, metavar="OUT",
+                   help="also write the sampled trajectory: .geojson (LineString of "
+                        "[lon, lat, alt_amsl_m]) or .csv")
+    m.add_argument("--spacing", type=float, default=5.0,
+                   help="trajectory sample spacing, metres (≤ 10)")
+    m.set_defaults(func=_mission)
+
+
+def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[str, Any]]:
+    """Load the map, locate the ends and compute ranked options (same layer, then all
+    layers through the climb cone). Returns (map, world, options, context)."""
+    import numpy as np
+
+    from planning.collision import CollisionWorld
+    from planning.routes import ClimbCone, RouteGraph
+    from planning.waypoints import EndpointError, RankBy, route_options
+    from sta_maps.io import load as load_map
+
+    if args.k < 1 or args.k > 100:
+        raise UserError(f"--k {args.k}: must be between 1 and 100")
+    if not (math.isfinite(args.airspeed) and 0 < args.airspeed <= 200):
+        raise UserError(f"--airspeed {args.airspeed}: must be in (0, 200] m/s")
+    if not (math.isfinite(args.max_climb) and 0 < args.max_climb < 45):
+        raise UserError(f"--max-climb {args.max_climb}: must be in (0, 45) degrees")
+    if not math.isfinite(args.alt):
+        raise UserError(f"--alt {args.alt}: must be a finite altitude in metres AMSL")
+    sta = load_map(args.map)
+    world = CollisionWorld.from_map(sta)
+    (slat, slon), (glat, glon) = args.start, args.goal
+    xs, ys = sta.frame.from_lonlat(np.array([slon, glon]), np.array([slat, glat]))
+    start_xy, goal_xy = (float(xs[0]), float(ys[0])), (float(xs[1]), float(ys[1]))
+    rank = RankBy(args.rank)
+    try:
+        options = list(route_options(sta, world, start_xy, goal_xy, args.alt, k=args.k,
+                                     rank_by=rank, simplify=args.simplify))
+    except EndpointError as exc:
+        ll = {"start": f"{slat:.6f},{slon:.6f}", "goal": f"{glat:.6f},{glon:.6f}"}
+        msg = str(exc)
+        if exc.which in ll:
+            msg = msg.replace(f"{exc.which} {exc.where}",
+                              f"{exc.which} {ll[exc.which]} (local {exc.where[1:-3]} m)", 1)
+        raise UserError(f"{args.map}: {msg}") from None
+    layer = sta.layer_of_altitude(args.alt)
+    changed = False
+    if not options and not args.no_layer_change and len(sta.layers) > 1:
+        cone = ClimbCone(args.airspeed, math.radians(args.max_climb))
+        graph = RouteGraph(sta, cone=cone, world=world)
+        options = list(route_options(sta, world, start_xy, goal_xy, args.alt, k=args.k,
+                                     rank_by=rank, simplify=args.simplify, graph=graph))
+        changed = bool(options)
+    if not options:
+        hint = "" if args.no_layer_change else " nor through other layers"
+        raise NoRouteError(f"{args.map}: no route from {slat:.6f},{slon:.6f} to "
+                           f"{glat:.6f},{glon:.6f} on layer {layer} at {args.alt:g} m AMSL"
+                           f"{hint}")
+    ctx = {"start_xy": start_xy, "goal_xy": goal_xy, "layer": layer, "layer_change": changed}
+    return sta, world, options, ctx
+
+
+def _option_dict(sta: Any, opt: Any) -> dict[str, Any]:
+    wp = opt.waypoints
+    lon, lat = sta.frame.to_lonlat(wp.xyz[:, 0], wp.xyz[:, 1])
+    return {
+        "rank": opt.rank,
+        "length_m": round(opt.metrics.length_m, 3),
+        "overlap_area_m2": round(opt.metrics.overlap_area_m2, 3),
+        "min_clearance_m": round(opt.metrics.min_clearance_m, 3),
+        "free": opt.metrics.free,
+        "cell_route_cost_m": round(opt.route.cost_m, 3),
+        "cells": [{"layer": int(sta.cell_layer[c]), "id": sta.cell_id(c)}
+                  for c in opt.route.cells],
+        "layer_changes": len(opt.route.links),
+        "waypoints": [{"lat_deg": round(float(la), 8), "lon_deg": round(float(lo), 8),
+                       "alt_amsl_m": round(float(z), 3), "kind": k.value}
+                      for la, lo, z, k in zip(lat, lon, wp.xyz[:, 2], wp.kinds, strict=True)],
+        "raw_waypoints": len(opt.raw),
+    }
+
+
+def _route(args: argparse.Namespace) -> int:
+    sta, _world, options, ctx = _plan_routes(args)
+    out = [_option_dict(sta, o) for o in options]
+    if args.json:
+        print(json.dumps({"map": str(args.map), "alt_amsl_m": args.alt, "layer": ctx["layer"],
+                          "layer_change": ctx["layer_change"], "rank_by": args.rank,
+                          "routes": out}, indent=2))
+        return 0
+    print(f"{len(out)} route(s) on layer {ctx['layer']} at {args.alt:g} m AMSL, ranked by "
+          f"{args.rank}" + (" (through other layers)" if ctx["layer_change"] else ""))
+    for o in out:
+        names = [f"L{c['layer']}:{c['id']}" for c in o["cells"]]
+        cells = " ".join(names) if len(names) <= 12 else \
+            " ".join([*names[:5], f"… ({len(names) - 10} more) …", *names[-5:]])
+        print(f"#{o['rank']}: {o['length_m'] / 1000:.3f} km, overlap {o['overlap_area_m2']:.0f} "
+              f"m², clearance {o['min_clearance_m']:.0f} m, {len(o['cells'])} cells, "
+              f"{len(o['waypoints'])} waypoints (from {o['raw_waypoints']})")
+        print(f"    cells: {cells}")
+        print("    waypoints: " + "; ".join(f"{w['lat_deg']:.6f},{w['lon_deg']:.6f}"
+                                             for w in o["waypoints"]))
+    return 0
+
+
+def _mission(args: argparse.Namespace) -> int:
+    from planning.missions import Mission, write_mission
+    from planning.trajectory import plan_trajectory
+
+    if not (math.isfinite(args.max_bank) and 0 < args.max_bank <= 80):
+        raise UserError(f"--max-bank {args.max_bank}: must be in (0, 80] degrees")
+    if not (math.isfinite(args.spacing) and 0 < args.spacing <= 10):
+        raise UserError(f"--spacing {args.spacing}: must be in (0, 10] metres")
+    out = Path(args.output)
+    if out.suffix.lower() not in (".plan", ".waypoints"):
+        raise UserError(f"{out}: the mission file must end in .plan or .waypoints")
+    traj_out = Path(args.trajectory) if args.trajectory else None
+    if traj_out is not None and traj_out.suffix.lower() not in (".geojson", ".json", ".csv"):
+        raise UserError(f"{traj_out}: the trajectory file must end in .geojson or .csv")
+    sta, world, options, ctx = _plan_routes(args)
+    bank = math.radians(args.max_bank)
+    chosen = traj = None
+    tried = []
+    for opt in options:
+        wp = opt.waypoints
+        t = plan_trajectory(wp.xyz[:, :2], wp.xyz[:, 2], args.airspeed, bank, world,
+                            spacing_m=args.spacing)
+        tried.append((opt.rank, t))
+        if t.ok:
+            chosen, traj = opt, t
+            break
+    if chosen is None or traj is None:
+        why = "; ".join(
+            f"route #{r}: " + ", ".join(f"leg {leg.index} {leg.kind.value}"
+                                        f"{'' if leg.free else ' blocked'}"
+                                        for leg in t.legs if not (leg.free and
+                                                                  leg.kind.value != "failed"))
+            for r, t in tried)
+        raise NoRouteError(f"{args.map}: no flyable collision-free trajectory at "
+                           f"{args.airspeed:g} m/s and {args.max_bank:g}° bank ({why})")
+    wp = chosen.waypoints
+    lon, lat = sta.frame.to_lonlat(wp.xyz[:, 0], wp.xyz[:, 1])
+    positions = [(float(a), float(o), float(z)) for a, o, z in
+                 zip(lat, lon, wp.xyz[:, 2], strict=True)]
+    # Home is the start; the items are the waypoints after it.
+    mission = Mission.from_positions(positions[0], positions[1:],
+                                     cruise_speed_mps=float(args.airspeed))
+    write_mission(out, mission)
+    n_samples = 0
+    if traj_out is not None:
+        samples = traj.sample_poses(args.spacing)
+        n_samples = int(samples.shape[0])
+        _write_trajectory(traj_out, sta, samples, traj)
+    summary = {
+        "mission": str(out), "items": len(mission.items), "route_rank": chosen.rank,
+        "length_m": round(traj.length_m, 3), "turn_radius_m": round(traj.radius_m, 3),
+        "legs": [leg.kind.value for leg in traj.legs], "layer": ctx["layer"],
+        "layer_change": ctx["layer_change"], "trajectory": str(traj_out) if traj_out else None,
+        "trajectory_samples": n_samples,
+        "min_clearance_m": round(chosen.metrics.min_clearance_m, 3),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        kinds = {k: summary["legs"].count(k) for k in sorted(set(summary["legs"]))}
+        print(f"wrote {out}: {len(mission.items)} NAV_WAYPOINT items (MAV_FRAME_GLOBAL, "
+              f"AMSL) from route #{chosen.rank}; trajectory {traj.length_m / 1000:.3f} km, "
+              f"R = {traj.radius_m:.0f} m, legs {kinds}"
+              + (f"; {n_samples} samples → {traj_out}" if traj_out else ""))
+    return 0
+
+
+def _write_trajectory(path: Path, sta: Any, poses: Any, traj: Any) -> None:
+    import numpy as np
+
+    from planning.missions import write_text_atomic
+
+    lon, lat = sta.frame.to_lonlat(poses[:, 0], poses[:, 1])
+    if path.suffix.lower() == ".csv":
+        dist = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2], axis=0).T))])
+        rows = ["distance_m,x_m,y_m,lat_deg,lon_deg,alt_amsl_m,course_deg"]
+        course = (90.0 - np.degrees(poses[:, 3])) % 360.0  # ENU heading → compass course
+        rows += [f"{d:.3f},{x:.3f},{y:.3f},{la:.8f},{lo:.8f},{z:.3f},{c:.3f}"
+                 for d, x, y, la, lo, z, c in zip(dist, poses[:, 0], poses[:, 1], lat, lon,
+                                                  poses[:, 2], course, strict=True)]
+        write_text_atomic(path, "\n".join(rows) + "\n")
+        return
+    coords = [[round(float(lo), 8), round(float(la), 8), round(float(z), 3)]
+              for lo, la, z in zip(lon, lat, poses[:, 2], strict=True)]
+    doc = {"type": "FeatureCollection", "features": [{
+        "type": "Feature",
+        "geometry": {"type": "LineString", "coordinates": coords},
+        "properties": {"length_m": round(traj.length_m, 3),
+                       "airspeed_mps": traj.airspeed_mps,
+                       "max_bank_deg": round(math.degrees(traj.max_bank_rad), 6),
+                       "turn_radius_m": round(traj.radius_m, 3),
+                       "legs": [leg.kind.value for leg in traj.legs],
+                       "altitude": "m AMSL"}}]}
+    write_text_atomic(path, json.dumps(doc) + "\n")
 
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
@@ -50,7 +313,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     r.set_defaults(func=_bench_routes)
 
 
-def _emit(obj: dict[str, object], as_json: bool, lines: list[str]) -> None:
+def _emit(obj: dict[str, Any], as_json: bool, lines: list[str]) -> None:
     if as_json:
         print(json.dumps(obj, indent=2, default=float))
     else:

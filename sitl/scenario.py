@@ -85,7 +85,7 @@ class Scenario:
     start_mode: PlaneMode
     mission_file: Path | None
     mission_items: tuple[MissionItem, ...]  # seq from 1 (item 0 is home)
-    guidance: dict[str, float]
+    guidance: dict[str, Any]
     wind_enu_mps: tuple[float, float, float]
     obstacles: tuple[ObstacleSpec, ...]
     intruders: tuple[IntruderSpec, ...]
@@ -271,8 +271,8 @@ def scenario_from_dict(data: dict[str, Any], source: str, base: Path) -> Scenari
 
     g = _Table(data.get("guidance"), "guidance", source,
                ("wp_radius_m", "loiter_radius_m", "l1_period_s", "l1_damping", "rtl_alt_rel_m",
-                "altitude_time_constant_s", "airspeed_cruise_mps"))
-    guidance: dict[str, float] = {}
+                "altitude_time_constant_s", "airspeed_cruise_mps", "immediate_climb"))
+    guidance: dict[str, Any] = {"immediate_climb": g.flag("immediate_climb", False)}
     for key, lo, hi in (("wp_radius_m", 1.0, 1000.0), ("loiter_radius_m", 10.0, 5000.0),
                         ("l1_period_s", 5.0, 60.0), ("l1_damping", 0.3, 1.5),
                         ("rtl_alt_rel_m", -1.0, 5000.0), ("altitude_time_constant_s", 1.0, 20.0),
@@ -705,6 +705,7 @@ wp_radius_m = 90.0        # WP_RADIUS: turn-ahead distance limit
 loiter_radius_m = 150.0   # WP_LOITER_RAD (enlarged if the bank limit needs it)
 rtl_alt_rel_m = 550.0     # RTL_ALTITUDE: ridges near home reach 900 m AMSL
 l1_period_s = 17.0        # NAVL1_PERIOD
+immediate_climb = false   # true: climb at once (ArduPlane IMMEDIATE_CLIMB_IN_AUTO), not on a slope
 
 [wind]
 speed_mps = 4.0

@@ -52,6 +52,7 @@ MODE_LOITER = 12
 MAV_CMD_DO_REPOSITION = 192
 OBSTACLE_MEMORY_S = 30.0
 THREAT_CLEAR_S = 3.0
+MISSION_FRESH_S = 30.0
 LOOP_PERIOD_S = 0.01
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                               "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK",
@@ -172,6 +173,7 @@ class Daemon:
         self.state = sv.SupervisorState()
         self.telemetry = TelemetryModel(autopilot_sysid=cfg.mavlink.target_system or None)
         self.mission: Mission | None = None  # last verified mission on the autopilot
+        self._mission_verified_s = float("-inf")
         self.geo: Geo | None = Geo(sta_map.frame) if sta_map is not None else None
         self.tracker: IntruderTracker | None = None
         self.obstacles: deque[ObstaclePoint] = deque(maxlen=5000)
@@ -366,6 +368,7 @@ class Daemon:
 
     def _set_mission(self, mission: Mission, why: str) -> None:
         self.mission = mission
+        self._mission_verified_s = self._clock()
         self._note("mission", why=why, items=len(mission))
         if self._map is not None:
             self._check_coverage(mission)
@@ -479,11 +482,16 @@ class Daemon:
         target, first_new = build_revision(self.mission, self.telemetry.current_seq, d,
                                            self.geo, self._home_alt_m())
         self._revision_first_new = first_new
+        # a mission verified moments ago whose count the autopilot still reports is not
+        # read again (saves a round of the read-back); otherwise the revision reads first
+        total = self.telemetry.mission_total
+        fresh = now - self._mission_verified_s < MISSION_FRESH_S and \
+            (total is None or total == len(self.mission))
         self._transfer = MissionRevision(
             self.link, self._clock, last_good=self.mission, target=target,
             current_seq=lambda: self.telemetry.current_seq or 0,
             target_system=self.keeper.target_system,
-            target_component=self.keeper.target_component)
+            target_component=self.keeper.target_component, read_first=not fresh)
         self._commands += 1
         self._transfer.start()
 

@@ -31,6 +31,7 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_RESULT_ACCEPTED = 0
+MAX_STREAM_TRIES = 5
 MSG_SYSTEM_TIME = 2
 MSG_ATTITUDE = 30
 MSG_GLOBAL_POSITION_INT = 33
@@ -73,7 +74,9 @@ class LinkKeeper:
         self._lost_after_s = lost_after_s
         self._retry_s = retry_s
         self._last_ap_hb_s: float | None = None
-        self._pending: dict[int, float] = {}  # msg id → next (re)send time
+        self._pending: dict[int, int] = {}  # msg id → requests sent so far
+        self._next_request_s = float("-inf")
+        self.refused_streams: dict[int, int] = {}  # msg id → MAV_RESULT (-1: no answer)
         self._lost = False
         self._boot_ms: int | None = None
         self.found = False
@@ -91,11 +94,16 @@ class LinkKeeper:
                 now - self._last_ap_hb_s > self._lost_after_s:
             self._lost = True
             events.append(LinkEvent.LINK_LOST)
-        if self.found and not self._lost:
-            for msg_id, due in list(self._pending.items()):
-                if now >= due:
-                    self._request_interval(msg_id)
-                    self._pending[msg_id] = now + self._retry_s
+        if self.found and not self._lost and self._pending and now >= self._next_request_s:
+            msg_id = next(iter(self._pending))
+            tries = self._pending[msg_id]
+            if tries >= MAX_STREAM_TRIES:
+                self._pending.pop(msg_id)
+                self.refused_streams[msg_id] = -1  # never acknowledged
+            else:
+                self._pending[msg_id] = tries + 1
+                self._request_interval(msg_id)
+                self._next_request_s = now + self._retry_s
         return events
 
     def _request_interval(self, msg_id: int) -> None:
@@ -105,8 +113,10 @@ class LinkKeeper:
             msg_id, interval_us, 0, 0, 0, 0, 0))
 
     def _ask_streams(self) -> None:
-        now = self._clock()
-        self._pending = {m: now for m in self._stream_hz}
+        """Ask for every stream again, one request in flight at a time (COMMAND_ACK does
+        not say which message it answers)."""
+        self._pending = dict.fromkeys(self._stream_hz, 0)
+        self._next_request_s = float("-inf")
 
     def handle(self, msg: Any) -> list[LinkEvent]:
         kind = msg.get_type()
@@ -132,9 +142,12 @@ class LinkKeeper:
         elif src != self.target_system:
             return events
         elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
-            # the ack does not say which message: accept the oldest pending request
-            if msg.result == MAV_RESULT_ACCEPTED and self._pending:
-                self._pending.pop(next(iter(self._pending)))
+            if self._pending:
+                msg_id = next(iter(self._pending))
+                self._pending.pop(msg_id)
+                if msg.result != MAV_RESULT_ACCEPTED:
+                    self.refused_streams[msg_id] = int(msg.result)
+                self._next_request_s = float("-inf")
         elif kind == "SYSTEM_TIME":
             boot = int(msg.time_boot_ms)
             if self._boot_ms is not None and boot + 2000 < self._boot_ms:

@@ -182,14 +182,24 @@ class Transfer:
 
 
 class Download(Transfer):
-    """Read the whole mission: REQUEST_LIST → COUNT → REQUEST_INT(i)/ITEM_INT(i) → ACK."""
+    """Read the whole mission: REQUEST_LIST → COUNT → REQUEST_INT(i)/ITEM_INT(i) → ACK.
+
+    `window` requests may be outstanding at once (1: the spec's one-at-a-time exchange;
+    ArduPilot answers every MISSION_REQUEST_INT on its own, so a window cuts the read-back
+    from one round trip per item to about count/window). Items may arrive in any order;
+    duplicates are ignored; on the item timeout the missing ones are requested again.
+    """
 
     name = "download"
 
-    def __init__(self, sender: Sender, clock: Clock, **kw: Any) -> None:
+    def __init__(self, sender: Sender, clock: Clock, *, window: int = 1, **kw: Any) -> None:
         super().__init__(sender, clock, **kw)
+        if window < 1:
+            raise ValueError(f"download window must be ≥ 1, got {window}")
+        self._window = window
         self._count: int | None = None
-        self._items: list[MissionItem] = []
+        self._got: dict[int, MissionItem] = {}
+        self._next_new = 0  # lowest seq never requested
         self.mission: Mission | None = None
 
     def _start(self) -> None:
@@ -201,11 +211,21 @@ class Download(Transfer):
             self.target_system, self.target_component, seq, MAV_MISSION_TYPE_MISSION),
             ITEM_TIMEOUT_S, progress=progress)
 
+    def _fill_window(self, *, progress: bool) -> None:
+        assert self._count is not None
+        outstanding = self._next_new - len(self._got)
+        while self._next_new < self._count and outstanding < self._window:
+            self._request(self._next_new, progress=progress)
+            self._next_new += 1
+            outstanding += 1
+
     def _resend(self) -> None:
         if self._count is None:
             self._start()
-        else:
-            self._request(len(self._items), progress=False)
+            return
+        missing = [q for q in range(self._next_new) if q not in self._got][:self._window]
+        for q in missing:
+            self._request(q, progress=False)
 
     def _on_message(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -219,16 +239,19 @@ class Download(Transfer):
             if self._count == 0:
                 self._complete()
             else:
-                self._request(0, progress=True)
+                self._fill_window(progress=True)
         elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
-            if self._count is None or int(msg.seq) != len(self._items):
-                self._ignore()  # duplicate or out of order: the expected one is re-requested
+            seq = int(msg.seq)
+            if self._count is None or not 0 <= seq < self._next_new or seq in self._got:
+                self._ignore()  # not requested, or a duplicate
                 return
-            self._items.append(MissionItem.from_message(msg))
-            if len(self._items) == self._count:
+            self._got[seq] = MissionItem.from_message(msg)
+            if len(self._got) == self._count:
                 self._complete()
             else:
-                self._request(len(self._items), progress=True)
+                self._retries_left = self._max_retries
+                self._deadline = self._clock() + ITEM_TIMEOUT_S
+                self._fill_window(progress=True)
         elif kind == "MISSION_ACK" and msg.type != MAV_MISSION_ACCEPTED:
             # DENIED while the autopilot is still receiving an upload, or a stale ack: the
             # timeout resends; only the retry budget ends a download
@@ -242,7 +265,7 @@ class Download(Transfer):
             self.target_system, self.target_component, MAV_MISSION_ACCEPTED,
             MAV_MISSION_TYPE_MISSION))
         self._sent += 1
-        self.mission = tuple(self._items)
+        self.mission = tuple(self._got[q] for q in range(self._count or 0))
         self._finish(TransferStatus.DONE)
 
 
@@ -492,9 +515,10 @@ def plan_transition(actual: Mission, target: Mission, current_seq: int) -> list[
     current item (replacing it has no effect until it is restarted), so the guard goes at
     g = max(first differing item, c + 1), never on the current item:
     1. write `guard_item` at g (one item: atomic; appends if g == len(actual)), read it back;
-    2. write the rest behind the guard: with an unchanged length, partial writes of the
-       differing items before g and of target[g+1:]; else one full upload of target[:g],
-       the guard and target[g+1:] — MISSION_COUNT's truncation then never reaches the guard;
+    2. write the rest behind the guard (`_behind_guard`): partial writes of the differing
+       items only, growing the mission one item per write; or, to shorten it (or when
+       cheaper), one full upload of target[:g], the guard and target[g+1:] — MISSION_COUNT's
+       truncation then never reaches the guard;
     3. if the current item itself changed, restart it (MISSION_SET_CURRENT): the aircraft
        now flies the new item, and the guard still closes what follows;
     4. write target[g] over the guard (one item: atomic).
@@ -517,19 +541,48 @@ def plan_transition(actual: Mission, target: Mission, current_seq: int) -> list[
     guard = guard_item(target, g)
     ops: list[Operation] = [WriteItems((guard,), f"guard at {g}"),
                             CheckItems((guard,), f"guard at {g} read back")]
-    tail = target[g + 1:]
-    if len(target) == len(actual):
-        if prefix < g:
-            ops.append(WriteItems(target[prefix:g], f"items {prefix}..{g - 1} before the guard"))
-        if tail:
-            ops.append(WriteItems(tail, f"tail {g + 1}..{len(target) - 1}"))
-    else:
-        ops.append(UploadAll((*target[:g], guard, *tail),
-                             f"count {len(target)}, tail {g + 1}.. behind the guard"))
+    ops.extend(_behind_guard(actual, target, guard, g, prefix))
     if prefix <= current_seq:
         ops.append(RestartCurrent(prefix, g, "restart the changed current item"))
     ops.append(WriteItems((target[g],), f"replace guard at {g}"))
     return ops
+
+
+def _differing(actual: Mission, target: Mission, lo: int, hi: int) -> tuple[int, int] | None:
+    """First and last index in [lo, hi) where the stored item differs from the target."""
+    idx = [i for i in range(lo, hi) if i >= len(actual) or actual[i] != target[i]]
+    return (idx[0], idx[-1]) if idx else None
+
+
+def _behind_guard(actual: Mission, target: Mission, guard: MissionItem, g: int,
+                  prefix: int) -> list[Operation]:
+    """Writes that make everything but item g equal to `target`, the guard standing at g.
+
+    Partial writes touch only differing items (and grow the mission one item per write, as
+    ArduPilot allows); a full upload (needed to shorten the mission) rewrites everything.
+    The cheaper of the two, in items sent plus one per transaction, is chosen.
+    """
+    n_t = len(target)
+    stored = max(len(actual), g + 1)  # count once the guard is in place
+    full: list[Operation] = [UploadAll((*target[:g], guard, *target[g + 1:]),
+                                       f"count {n_t}, items {g + 1}.. behind the guard")]
+    if n_t < stored:
+        return full
+    partial: list[Operation] = []
+    before = _differing(actual, target, prefix, g)
+    if before is not None:
+        partial.append(WriteItems(target[before[0]:before[1] + 1],
+                                  f"items {before[0]}..{before[1]} before the guard"))
+    after = _differing(actual, target, g + 1, stored)
+    nxt = stored  # first index still to append
+    if after is not None:
+        end = after[1] + 1
+        if end == stored and n_t > stored:
+            end, nxt = stored + 1, stored + 1  # this write also appends one item
+        partial.append(WriteItems(target[after[0]:end], f"items {after[0]}..{end - 1}"))
+    partial.extend(WriteItems((target[k],), f"append {k}") for k in range(nxt, n_t))
+    cost_partial = sum(len(op.items) + 1 for op in partial if isinstance(op, WriteItems))
+    return partial if cost_partial <= n_t + 1 else full
 
 
 class UploadResult(enum.Enum):
@@ -579,7 +632,7 @@ class MissionRevision:
                  MissionItem], current_seq: Callable[[], int], target_system: int,
                  target_component: int, set_current: int | None = None,
                  timeout_s: float = PROTOCOL_TIMEOUT_S, max_retries: int = MAX_RETRIES,
-                 read_first: bool = True) -> None:
+                 read_first: bool = True, download_window: int = 16) -> None:
         self._sender = sender
         self._clock = clock
         self._kw = dict(target_system=target_system, target_component=target_component,
@@ -603,6 +656,7 @@ class MissionRevision:
         self.phase = RevisionPhase.READ
         self.report: RevisionReport | None = None
         self._read_first = read_first
+        self._download_window = download_window
 
     # -- driver interface --------------------------------------------------------------
     def start(self) -> None:
@@ -636,7 +690,8 @@ class MissionRevision:
 
     def _begin_download(self, phase: RevisionPhase) -> None:
         self.phase = phase
-        self._run(Download(self._sender, self._clock, **self._kw))
+        self._run(Download(self._sender, self._clock, window=self._download_window,
+                           **self._kw))
 
     def _plan_and_apply(self, actual: Mission, target: Mission, phase: RevisionPhase) -> None:
         self.phase = phase

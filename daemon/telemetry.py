@@ -115,6 +115,7 @@ class TelemetryModel:
         self.custom_mode: int | None = None
         self.armed = False
         self.current_seq: int | None = None
+        self.mission_total: int | None = None  # MISSION_CURRENT.total (MAVLink 2 extension)
         self.boot_count = 0
         self._last_boot_ms: int | None = None
         self._rejected = {r.value: 0 for r in Rejection}
@@ -158,6 +159,8 @@ class TelemetryModel:
             if not 0 <= msg.seq < 65535:
                 return self._reject(Rejection.OUT_OF_RANGE)
             self.current_seq = int(msg.seq)
+            total = int(getattr(msg, "total", 0) or 0)
+            self.mission_total = total if 0 < total < 65535 else None
         elif kind == "SYSTEM_TIME":
             boot_ms = int(msg.time_boot_ms)
             if self._last_boot_ms is not None and boot_ms + 2000 < self._last_boot_ms:

@@ -258,3 +258,22 @@ def test_plan_is_empty_when_nothing_changes_and_rejects_a_cut_current_item() -> 
         plan_transition(mission(6), mission(3), 4)
     with pytest.raises(ValueError, match="continue past"):
         plan_transition(mission(6), make_mission([*mission(3), wp(9, 0.1)]), 3)
+
+
+def test_windowed_download_takes_items_in_any_order_and_rerequests_the_missing() -> None:
+    clock, tx, wire = FakeClock(), Recorder(), Wire()
+    m = mission(6)
+    enc = mavlink.MAVLink(None)
+    dl = Download(tx, clock, window=4, **KW)
+    dl.start()
+    dl.handle(wire(mavlink.MAVLink_mission_count_message(255, 190, 6)))
+    assert [x.seq for x in tx.sent[1:]] == [0, 1, 2, 3]
+    for seq in (2, 0, 0):  # out of order and a duplicate
+        dl.handle(wire(m[seq].to_message(enc, 255, 190)))
+    assert [x.seq for x in tx.sent[5:]] == [4, 5]  # the window moved on
+    clock.advance(0.3)
+    dl.poll()
+    assert sorted(x.seq for x in tx.sent[7:]) == [1, 3, 4, 5]
+    for seq in (5, 4, 3, 1):
+        dl.handle(wire(m[seq].to_message(enc, 255, 190)))
+    assert dl.status is TransferStatus.DONE and dl.mission == m

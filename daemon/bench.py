@@ -1,0 +1,328 @@
+"""Benchmarks of the daemon's I/O side (`strata bench daemon`), and the SITL peer they use.
+
+Measured, never asserted:
+
+1. "detect → revised mission uploaded and verified": a 30-item mission flown by the SITL
+   (`sitl.simple_core.SimpleCore` behind `sitl.mavlink_server.MavlinkServer`, a separate
+   process, real UDP on 127.0.0.1); the daemon's `MissionRevision` replaces the tail after
+   the current item through the guarded sequence and reads it back. Reported: median / p90
+   / max wall time from the moment the revision is started (the planner's decision time is
+   the planner benchmark's business and is reported there) to the verified read-back.
+2. Nominal load: the whole `Daemon` (receiver thread, telemetry, contact monitor,
+   supervisor, planner worker idle, zenoh publishing, logs, tlog) connected to the SITL
+   streaming GLOBAL_POSITION_INT and ATTITUDE at 50 Hz: CPU time of the daemon's process
+   per wall second (% of one core) and its resident set size.
+
+The SITL side runs as `python -m daemon.bench sitl --port P ...` so its CPU is not counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+HOME = (47.3977, 8.5456, 488.0)  # lat, lon, alt AMSL
+
+
+def _route_items(n: int, *, dlat: float = 0.0) -> list[Any]:
+    from sitl.core import MissionItem
+
+    items = []
+    for i in range(1, n):
+        lat = HOME[0] + 0.004 * i + dlat
+        lon = HOME[1] + (0.003 if i % 2 else -0.003)
+        items.append(MissionItem(i, 6, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, round(lat * 1e7),
+                                 round(lon * 1e7), 150.0))
+    return items
+
+
+def run_sitl(port: int, *, rate_hz: float = 50.0, duration_s: float = 60.0, items: int = 30,
+             position_hz: float = 10.0, signing_key_hex: str = "") -> int:
+    """Fly a SimpleCore behind a MavlinkServer on udpin:127.0.0.1:`port`, in real time."""
+    from sitl.core import Home, PlaneMode
+    from sitl.mavlink_server import MavlinkServer, Msg
+    from sitl.simple_core import SimpleCore
+
+    core = SimpleCore(Home(*HOME), cruise_airspeed_mps=25.0, start_alt_rel_m=150.0)
+    for item in _route_items(items):
+        core.mission.append(item)
+    core.set_armed(True)
+    core.set_mode(PlaneMode.AUTO)
+    t0 = time.monotonic()
+    server = MavlinkServer(core, f"udpin:127.0.0.1:{port}", clock=lambda: time.monotonic() - t0,
+                           signing_key=bytes.fromhex(signing_key_hex) if signing_key_hex
+                           else None,
+                           stream_rates_hz={Msg.GLOBAL_POSITION_INT: position_hz,
+                                            Msg.ATTITUDE: position_hz,
+                                            Msg.MISSION_CURRENT: 2.0})
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    dt = 1.0 / rate_hz
+    next_t = time.monotonic()
+    print(f"sitl ready on 127.0.0.1:{port}", flush=True)
+    with server:
+        while not stop.is_set() and time.monotonic() - t0 < duration_s:
+            core.step(dt)
+            server.poll(time.monotonic() - t0)
+            next_t += dt
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+    return 0
+
+
+def free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class SitlProcess:
+    """The SITL in a child process; stopped by its PID (SIGTERM, then SIGKILL)."""
+
+    def __init__(self, *, rate_hz: float = 50.0, duration_s: float = 120.0, items: int = 30,
+                 position_hz: float = 10.0, signing_key_hex: str = "") -> None:
+        self.port = free_udp_port()
+        repo = Path(__file__).resolve().parents[1]
+        cmd = [sys.executable, "-m", "daemon.bench", "sitl", "--port", str(self.port),
+               "--rate", str(rate_hz), "--duration", str(duration_s), "--items", str(items),
+               "--position-hz", str(position_hz)]
+        if signing_key_hex:
+            cmd += ["--signing-key-hex", signing_key_hex]
+        self.proc = subprocess.Popen(cmd, cwd=repo, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        if "ready" not in line:
+            self.stop()
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            raise RuntimeError(f"SITL did not start: {line!r} {err[-2000:]}")
+
+    @property
+    def connect(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                os.kill(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5.0)
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()
+
+    def __enter__(self) -> SitlProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _percentile(values: Sequence[float], q: float) -> float:
+    s = sorted(values)
+    if not s:
+        return math.nan
+    k = min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))
+    return s[k]
+
+
+SCENARIOS = ("detour", "grow", "tail")
+
+
+def _revised(mission: tuple[Any, ...], cur: int, k: int, scenario: str, items: int) -> list[Any]:
+    """The revised mission of one benchmark repetition.
+
+    detour: the 4 items after the current one replaced by 4 others (same count: the typical
+    local reroute that rejoins the route); grow: 4 replaced by 6 (the count grows by 2, the
+    tail shifts); tail: every item after the current one replaced (the worst case).
+    """
+    from daemon.mission_items import MissionItem
+
+    def wp(i: int, j: int) -> Any:
+        return MissionItem.waypoint(0, HOME[0] + 0.004 * i + 0.0003 * j,
+                                    HOME[1] + 0.002 + 0.0001 * (k % 7), 150.0)
+
+    keep = min(cur + 1, len(mission) - 5)
+    if scenario == "detour":
+        return [*mission[:keep], *(wp(keep + j, k) for j in range(4)), *mission[keep + 4:]]
+    if scenario == "grow":
+        return [*mission[:keep], *(wp(keep + j, k) for j in range(6)), *mission[keep + 4:]]
+    return [*mission[:keep], *(wp(i, k) for i in range(keep, items))]
+
+
+def revision_latency(repeats: int = 20, items: int = 30, scenario: str = "detour",
+                     sitl_rate_hz: float = 50.0) -> dict[str, Any]:
+    """Time revisions of a 30-item mission against the SITL over loopback UDP."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from daemon.link import LinkKeeper, MavlinkLink, default_streams
+    from daemon.mission_client import Download, MissionRevision, UploadResult
+    from daemon.mission_items import make_mission
+
+    times: list[float] = []
+    results: dict[str, int] = {}
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {SCENARIOS}, got {scenario!r}")
+    with SitlProcess(items=items, rate_hz=sitl_rate_hz) as sitl:
+        link = MavlinkLink(sitl.connect, component_id=195)
+        keeper = LinkKeeper(link.send, link.mav, time.monotonic,
+                            stream_hz=default_streams(10, 10, 4, 2))
+        link.start()
+        try:
+            current = [0]
+
+            def pump(transfer: Any, timeout_s: float) -> None:
+                t_end = time.monotonic() + timeout_s
+                while not transfer.done and time.monotonic() < t_end:
+                    try:
+                        msg = link.messages.get(timeout=0.002)
+                    except queue.Empty:
+                        msg = None
+                    while msg is not None:
+                        keeper.handle(msg)
+                        if msg.get_type() == "MISSION_CURRENT":
+                            current[0] = int(msg.seq)
+                        transfer.handle(msg)
+                        msg = None if link.messages.empty() else link.messages.get_nowait()
+                    keeper.poll()
+                    transfer.poll()
+
+            t_end = time.monotonic() + 10
+            while not keeper.found and time.monotonic() < t_end:
+                keeper.poll()
+                with contextlib.suppress(queue.Empty):
+                    keeper.handle(link.messages.get(timeout=0.05))
+            if not keeper.found:
+                raise RuntimeError("no autopilot heartbeat from the SITL")
+            dl = Download(link, time.monotonic, target_system=1,
+                          target_component=1)
+            dl.start()
+            pump(dl, 10)
+            mission = dl.mission
+            if mission is None:
+                raise RuntimeError(f"could not read the SITL mission: {dl.error}")
+            read_fresh = False
+            for k in range(repeats):
+                if scenario == "grow" and len(mission) > items + 8:
+                    mission = _reset(link, pump, mission, items)
+                    read_fresh = False
+                target = make_mission(_revised(mission, max(current[0], 1), k, scenario,
+                                               items))
+                # the daemon's policy: a mission verified moments ago is not read again
+                rev = MissionRevision(link, time.monotonic, last_good=mission, target=target,
+                                      current_seq=lambda: current[0], target_system=1,
+                                      target_component=1, read_first=not read_fresh)
+                read_fresh = True
+                t0 = time.perf_counter()
+                rev.start()
+                pump(rev, 30)
+                dt = time.perf_counter() - t0
+                rep = rev.report
+                name = rep.result.value if rep else "unfinished"
+                results[name] = results.get(name, 0) + 1
+                if rep is not None and rep.result is UploadResult.ACCEPTED and rep.mission:
+                    times.append(dt)
+                    mission = rep.mission
+        finally:
+            link.close()
+    return {"scenario": scenario, "sitl_rate_hz": sitl_rate_hz, "repeats": repeats,
+            "items": items, "results": results,
+            "median_ms": 1e3 * _percentile(times, 50), "p90_ms": 1e3 * _percentile(times, 90),
+            "max_ms": 1e3 * max(times) if times else math.nan}
+
+
+def _reset(link: Any, pump: Any, mission: tuple[Any, ...], items: int) -> tuple[Any, ...]:
+    """Shorten a mission grown by the "grow" scenario back to `items` (not timed)."""
+    from daemon.mission_client import MissionRevision
+
+    rev = MissionRevision(link, time.monotonic, last_good=mission, target=mission[:items],
+                          current_seq=lambda: 1, target_system=1, target_component=1)
+    rev.start()
+    pump(rev, 30)
+    return rev.report.mission if rev.report and rev.report.mission else mission
+
+
+def _rss_mb() -> float:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
+def nominal_load(seconds: float = 10.0, rate_hz: float = 50.0,
+                 sta_map_path: str | None = None) -> dict[str, Any]:
+    """CPU % of one core and RSS of the whole daemon at `rate_hz` telemetry, nominal."""
+    import tempfile
+    from dataclasses import replace
+
+    from daemon.app import Daemon
+    from daemon.config import DaemonConfig, LogsConfig, MavlinkConfig, ZenohConfig
+
+    sta_map = None
+    if sta_map_path:
+        import sta_maps
+
+        sta_map = sta_maps.load(sta_map_path)
+    with tempfile.TemporaryDirectory() as tmp, \
+            SitlProcess(rate_hz=rate_hz, position_hz=rate_hz, duration_s=seconds + 30) as sitl:
+        port = free_udp_port()
+        cfg = replace(DaemonConfig(), mavlink=MavlinkConfig(
+            connect=sitl.connect, position_hz=rate_hz, attitude_hz=rate_hz),
+            logs=LogsConfig(dir=tmp), zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",)))
+        d = Daemon(cfg, sta_map=sta_map)
+        stop = threading.Event()
+        th = threading.Thread(target=d.run, args=(stop,), name="bench-daemon")
+        th.start()
+        try:
+            time.sleep(3.0)  # discovery, stream requests, mission read
+            m0, c0, w0 = d.statistics().messages, time.process_time(), time.perf_counter()
+            time.sleep(seconds)
+            m1, c1, w1 = d.statistics().messages, time.process_time(), time.perf_counter()
+            rss = _rss_mb()
+            phase = d.state.phase.value
+        finally:
+            stop.set()
+            th.join(5.0)
+    return {"seconds": round(w1 - w0, 2), "rate_hz": rate_hz,
+            "messages_per_s": round((m1 - m0) / (w1 - w0), 1),
+            "cpu_pct_one_core": round(100.0 * (c1 - c0) / (w1 - w0), 1),
+            "rss_mb": round(rss, 1), "phase": phase,
+            "map_cells": getattr(sta_map, "n_cells", 0)}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m daemon.bench")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("sitl", help="run the SITL peer (used by tests and benchmarks)")
+    s.add_argument("--port", type=int, required=True)
+    s.add_argument("--rate", type=float, default=50.0)
+    s.add_argument("--duration", type=float, default=60.0)
+    s.add_argument("--items", type=int, default=30)
+    s.add_argument("--position-hz", type=float, default=10.0)
+    s.add_argument("--signing-key-hex", default="")
+    args = p.parse_args(argv)
+    return run_sitl(args.port, rate_hz=args.rate, duration_s=args.duration, items=args.items,
+                    position_hz=args.position_hz, signing_key_hex=args.signing_key_hex)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

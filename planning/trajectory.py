@@ -116,24 +116,27 @@ class PlanarPath(Protocol):
 
 def _rk4_constant_bank(state: np.ndarray, yaw_rate: np.ndarray, airspeed_mps: float,
                        dt_s: float, steps: int) -> np.ndarray:
-    """Fixed-step RK4 of eq. 5.2.1 for M candidates; returns (steps + 1, M, 3) states."""
-    out = np.empty((steps + 1, *state.shape))
-    out[0] = state
-    x = state.copy()
-    v = airspeed_mps
+    """Fixed-step RK4 of eq. 5.2.1 for M candidates; returns (steps + 1, M, 3) states.
+
+    With the bank (so ψ̇) constant over a run, ψ at every RK4 stage of every step is known in
+    advance (ψ_k + c·h·ψ̇, c ∈ {0, ½, 1}), and the position update of step k is
+    h·V·(cos ψ_k + 4 cos(ψ_k + h ψ̇/2) + cos(ψ_k + h ψ̇))/6 (and sin for y): the classical
+    RK4 step, evaluated for all steps at once and summed with a cumulative sum.
+    """
+    m = state.shape[0]
     h = dt_s
-    for k in range(steps):
-        psi = x[:, 2]
-        # ψ̇ is constant per candidate, so ψ at the RK4 stages is exact; x, y stages follow.
-        p2 = psi + 0.5 * h * yaw_rate
-        p4 = psi + h * yaw_rate
-        c1, s1 = np.cos(psi), np.sin(psi)
-        c2, s2 = np.cos(p2), np.sin(p2)
-        c4, s4 = np.cos(p4), np.sin(p4)
-        x[:, 0] += h * v * (c1 + 4.0 * c2 + c4) / 6.0
-        x[:, 1] += h * v * (s1 + 4.0 * s2 + s4) / 6.0
-        x[:, 2] = p4
-        out[k + 1] = x
+    k = np.arange(steps + 1, dtype=float)[:, None]
+    psi = state[None, :, 2] + k * (h * yaw_rate[None, :])  # (steps + 1, M)
+    p0 = psi[:-1]
+    p2 = p0 + 0.5 * h * yaw_rate[None, :]
+    p4 = psi[1:]
+    scale = h * airspeed_mps / 6.0
+    out = np.empty((steps + 1, m, 3))
+    out[0, :, :2] = state[:, :2]
+    out[1:, :, 0] = scale * (np.cos(p0) + 4.0 * np.cos(p2) + np.cos(p4))
+    out[1:, :, 1] = scale * (np.sin(p0) + 4.0 * np.sin(p2) + np.sin(p4))
+    np.cumsum(out[:, :, :2], axis=0, out=out[:, :, :2])
+    out[:, :, 2] = psi
     return out
 
 
@@ -402,6 +405,7 @@ class _Corner:
     turn_rad: float  # + left
     tangent_m: float
     center_xy: tuple[float, float]
+    filleted: bool
 
 
 def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
@@ -445,16 +449,25 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
     unit = vec / leg_len[:, None]
     leg_psi = np.arctan2(unit[:, 1], unit[:, 0])
 
-    # Corners at interior waypoints: turn, fillet tangent distance, fillet centre.
+    # Corners at interior waypoints: turn, fillet tangent distance, fillet centre. A corner
+    # is filleted (eq. 4.2.5 applied) only if its arc fits on both of its legs, after the
+    # previous corner's arc on the incoming one (greedy, first corners first). An unfitted
+    # corner keeps its waypoint, heading along the outgoing leg, and the leg into it fails
+    # the leg condition: without this, R/tan(θ/2) of a sharp corner can exceed the
+    # outgoing leg and send w' past the next waypoint (even off the map).
     corners: dict[int, _Corner] = {}
     for k in range(1, n - 1):
         turn = _signed_turn(unit[k - 1], unit[k])
         d = corner_tangent_distance_m(radius, turn) if correct_legs else 0.0
+        prev = corners[k - 1].tangent_m if (k - 1) in corners else 0.0
+        fits = d <= leg_len[k - 1] - prev + 1e-9 and d <= leg_len[k] + 1e-9
+        d = d if fits else 0.0
         side = 1.0 if turn >= 0.0 else -1.0
-        # Fillet centre: from the outgoing tangent point, R to the turn's side.
+        # Corner circle centre: from the outgoing tangent point, R to the turn's side.
         tx, ty = w[k] + d * unit[k]
         corners[k] = _Corner(turn, d, (float(tx - side * radius * unit[k, 1]),
-                                       float(ty + side * radius * unit[k, 0])))
+                                       float(ty + side * radius * unit[k, 0])),
+                             fits or abs(turn) < 1e-12)
 
     postures: list[tuple[float, float, float]] = []
     psi0 = leg_psi[0] if start_heading_rad is None else start_heading_rad
@@ -474,7 +487,8 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
         d_out = corners[j + 1].tangent_m if (j + 1) in corners else 0.0
         gap = float(leg_len[j] - d_in - d_out)
         cond = _eq_4_2_4(corners.get(j), corners.get(j + 1), radius)
-        leg_ok = gap >= -1e-9 * max(1.0, float(leg_len[j]))
+        into_fillet = (j + 1) not in corners or corners[j + 1].filleted
+        leg_ok = into_fillet and gap >= -1e-9 * max(1.0, float(leg_len[j]))
         use_dubins = (leg_ok if condition is LegCondition.LEG_FOLLOWING else cond) or not (
             correct_legs and on_plan)
         leg = _plan_leg(j, current, goal, radius, float(airspeed_mps), float(max_bank_rad),
@@ -482,7 +496,8 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
                         use_dubins=use_dubins, leg_ok=leg_ok and on_plan and correct_legs,
                         on_plan=on_plan, cond=cond, gap=gap,
                         expected_m=gap + radius * abs(corners[j + 1].turn_rad)
-                        if (j + 1) in corners else gap, bridge_tol_m=bridge_tol)
+                        if (j + 1) in corners else gap, bridge_tol_m=bridge_tol,
+                        fillet_fits=into_fillet)
         legs.append(leg)
         if leg.kind is LegKind.ODE:
             current = leg.path.end_pose
@@ -514,7 +529,7 @@ def _plan_leg(j: int, current: tuple[float, float, float], goal: tuple[float, fl
               radius: float, airspeed: float, max_bank: float, alt0: float, alt1: float,
               checker: CollisionChecker | None, spacing: float, n_banks: int, *,
               use_dubins: bool, leg_ok: bool, on_plan: bool, cond: bool, gap: float,
-              expected_m: float, bridge_tol_m: float) -> Leg:
+              expected_m: float, bridge_tol_m: float, fillet_fits: bool = True) -> Leg:
     """One leg: Dubins first where the condition holds, the ODE bridge first where it fails;
     the other family is the fallback; the first collision-free candidate wins."""
 
@@ -530,7 +545,8 @@ def _plan_leg(j: int, current: tuple[float, float, float], goal: tuple[float, fl
     # The leg is followed iff the shortest word is "straight `gap`, then the corner arc".
     follows = leg_ok and abs(paths[0].length_m - expected_m) <= 1e-6 * (1.0 + expected_m)
     why_fail = (f"Dubins condition fails (straight part {gap:.1f} m"
-                f"{'' if cond else ', eq. 4.2.4 fails'})")
+                f"{'' if cond else ', eq. 4.2.4 fails'}"
+                f"{'' if fillet_fits else ', the corner arc does not fit on its legs'})")
     blocked: list[str] = []
 
     def try_dubins(prefix: str) -> Leg | None:

@@ -46,6 +46,7 @@ from sitl.mission_protocol import (
     SendAck,
     SendCount,
     SendRequest,
+    SendText,
     WritePartialListIn,
 )
 from sitl.mission_store import Store
@@ -641,6 +642,8 @@ def encode_mission_action(mav: Any, action: Action) -> Any:
     if isinstance(action, SendCount):
         return mav.mission_count_encode(t.system_id, t.component_id, action.count,
                                         action.mission_type)
+    if isinstance(action, SendText):
+        return mav.statustext_encode(action.severity, action.text.encode("ascii")[:50])
     it = action.item
     if action.legacy:
         return mav.mission_item_encode(

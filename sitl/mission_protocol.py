@@ -170,7 +170,19 @@ class SendAck:
     mission_type: int = 0
 
 
-Action = SendRequest | SendItem | SendCount | SendAck
+@dataclass(frozen=True)
+class SendText:
+    """STATUSTEXT (broadcast) about a transfer with `target`, as ArduPilot's GCS texts."""
+
+    target: Peer
+    severity: int
+    text: str
+
+
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_INFO = 6
+
+Action = SendRequest | SendItem | SendCount | SendAck | SendText
 
 
 class Phase(enum.Enum):
@@ -301,6 +313,7 @@ class MissionProtocol:
         if now - st.last_receive_s > self._upload_timeout_s:
             self._state = TransferState()
             self._bump(uploads_cancelled=1)
+            self._send(SendText(st.peer, MAV_SEVERITY_WARNING, "Mission upload timeout"))
             self._ack(st.peer, MissionResult.OPERATION_CANCELLED)
             return
         if now - st.last_request_s > self._request_interval_s:
@@ -331,12 +344,13 @@ class MissionProtocol:
             return
         if ev.count > self._store.capacity_items:
             self._ack(sender, MissionResult.NO_SPACE)
+            self._send(SendText(sender, MAV_SEVERITY_WARNING,
+                                f"Only {self._store.capacity_items} items are supported"))
             return
         self._store.truncate(ev.count)
         self._bump(uploads_started=1)
         if ev.count == 0:
-            self._bump(uploads_completed=1)
-            self._ack(sender, MissionResult.ACCEPTED)
+            self._complete(sender)
             return
         self._start_requests(sender, 0, ev.count - 1, partial=False)
 
@@ -349,6 +363,7 @@ class MissionProtocol:
         count = self._store.count
         if ev.start_index > count or ev.end_index > count or ev.end_index < ev.start_index \
                 or ev.start_index < 0:
+            self._send(SendText(sender, MAV_SEVERITY_WARNING, "Flight plan update rejected"))
             self._ack(sender, MissionResult.ERROR)
             return
         self._bump(uploads_started=1)
@@ -390,8 +405,7 @@ class MissionProtocol:
         next_i = st.request_i + 1
         if next_i > st.request_last:
             self._state = TransferState()
-            self._bump(uploads_completed=1)
-            self._ack(sender, MissionResult.ACCEPTED)
+            self._complete(sender)
             return
         self._state = replace(st, request_i=next_i, last_receive_s=now, last_request_s=now)
         self._send(SendRequest(st.peer, next_i))
@@ -436,6 +450,11 @@ class MissionProtocol:
         self._ack(sender, MissionResult.ACCEPTED, ev.mission_type)
 
     # -- helpers ----------------------------------------------------------------------------
+    def _complete(self, sender: Peer) -> None:
+        self._bump(uploads_completed=1)
+        self._send(SendText(sender, MAV_SEVERITY_INFO, "Flight plan received"))
+        self._ack(sender, MissionResult.ACCEPTED)
+
     def _ack(self, target: Peer, result: MissionResult, mission_type: int = 0) -> None:
         self._acks[int(result)] = self._acks.get(int(result), 0) + 1
         self._send(SendAck(target, result, mission_type))

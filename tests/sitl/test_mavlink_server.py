@@ -169,16 +169,19 @@ def test_set_mode_by_command_and_by_message(rig: Rig) -> None:
     assert rig.command(999).result == mavutil.mavlink.MAV_RESULT_UNSUPPORTED
 
 
-def _upload(rig: Rig, items: list[tuple[float, float, float]]) -> Any:
-    """Upload home + waypoints (lat, lon, rel alt) with plain pymavlink; return the ACK."""
+def _upload(rig: Rig, items: list[tuple[float, float, float]]) -> tuple[Any, list[str]]:
+    """Upload home + waypoints (lat, lon, rel alt) with plain pymavlink; (ACK, texts)."""
     rig.gcs.mav.mission_count_send(1, 1, len(items) + 1)
     rows = [(HOME.lat_deg, HOME.lon_deg, 0.0, 0), *[(a, b, c, 6) for a, b, c in items]]
     deadline = time.monotonic() + 5.0
+    texts: list[str] = []
     while time.monotonic() < deadline:
         for msg in rig.pump(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"),
                             virtual_s=0.5):
+            if msg.get_type() == "STATUSTEXT":
+                texts.append(msg.text)
             if msg.get_type() == "MISSION_ACK":
-                return msg
+                return msg, texts
             if msg.get_type() == "MISSION_REQUEST_INT":
                 lat, lon, alt, frame = rows[msg.seq]
                 rig.gcs.mav.mission_item_int_send(1, 1, msg.seq, frame, 16, 0, 1, 0, 0, 0, 0,
@@ -200,7 +203,8 @@ def _download(rig: Rig) -> list[Any]:
 def test_mission_round_trip_and_flying_it_reports_items_reached(rig: Rig) -> None:
     north = HOME.lat_deg + 0.004  # ~445 m
     wps = [(north, HOME.lon_deg, 120.0), (north, HOME.lon_deg + 0.006, 120.0)]
-    assert _upload(rig, wps).type == 0
+    ack, texts = _upload(rig, wps)
+    assert ack.type == 0 and texts == ["Flight plan received"]
     down = _download(rig)
     assert [m.seq for m in down] == [0, 1, 2]
     assert (down[0].x, down[0].y) == (473_977_420, 85_455_940), "item 0 is home"

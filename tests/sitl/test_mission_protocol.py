@@ -28,6 +28,7 @@ from sitl.mission_protocol import (
     SendCount,
     SendItem,
     SendRequest,
+    SendText,
     WritePartialListIn,
 )
 from sitl.mission_store import Store, home_item
@@ -183,6 +184,7 @@ def test_upload_requests_every_item_with_request_int_and_acks_accepted() -> None
     requests = [a.seq for a in out if isinstance(a, SendRequest)]
     assert requests == [0, 1, 2, 3]
     assert acks(out) == [MissionResult.ACCEPTED]
+    assert [a.text for a in out if isinstance(a, SendText)] == ["Flight plan received"]
     assert all(a.target == GCS for a in out)
     assert h.store.items[0] == home_item(HOME), "item 0 reads back as home"
     assert all(same_content(s, u) for s, u in zip(h.store.items[1:], items[1:], strict=True))
@@ -233,7 +235,8 @@ def test_upload_is_abandoned_after_eight_silent_seconds_with_a_cancel_ack() -> N
     assert 6 <= resent <= 8, resent
     out = h.at(8.02)
     assert acks(out) == [MissionResult.OPERATION_CANCELLED]
-    assert out[0].target == GCS and not h.proto.receiving
+    assert [a.text for a in out if isinstance(a, SendText)] == ["Mission upload timeout"]
+    assert all(a.target == GCS for a in out) and not h.proto.receiving
     # not atomic: item 1 is new, items 2..4 are still the old ones
     assert h.store.items[1].x == wp(1, 9999.0).x
     assert h.store.items[2] == replace(mission(5)[2], current=0)

@@ -52,7 +52,7 @@ MODE_LOITER = 12
 MAV_CMD_DO_REPOSITION = 192
 OBSTACLE_MEMORY_S = 30.0
 THREAT_CLEAR_S = 3.0
-MISSION_FRESH_S = 30.0
+MISSION_FRESH_S = 10.0
 LOOP_PERIOD_S = 0.01
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                               "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK",
@@ -174,6 +174,7 @@ class Daemon:
         self.telemetry = TelemetryModel(autopilot_sysid=cfg.mavlink.target_system or None)
         self.mission: Mission | None = None  # last verified mission on the autopilot
         self._mission_verified_s = float("-inf")
+        self._mission_id_verified = 0
         self.geo: Geo | None = Geo(sta_map.frame) if sta_map is not None else None
         self.tracker: IntruderTracker | None = None
         self.obstacles: deque[ObstaclePoint] = deque(maxlen=5000)
@@ -300,7 +301,8 @@ class Daemon:
     def _start_download(self) -> None:
         if isinstance(self._transfer, MissionRevision):
             return  # the revision reads the mission back itself
-        self._transfer = Download(self.link, self._clock, target_system=self.keeper.target_system,
+        self._transfer = Download(self.link, self._clock, window=16,
+                                  target_system=self.keeper.target_system,
                                   target_component=self.keeper.target_component)
         self._transfer.start()
 
@@ -369,6 +371,7 @@ class Daemon:
     def _set_mission(self, mission: Mission, why: str) -> None:
         self.mission = mission
         self._mission_verified_s = self._clock()
+        self._mission_id_verified = self.telemetry.mission_id
         self._note("mission", why=why, items=len(mission))
         if self._map is not None:
             self._check_coverage(mission)
@@ -486,7 +489,8 @@ class Daemon:
         # read again (saves a round of the read-back); otherwise the revision reads first
         total = self.telemetry.mission_total
         fresh = now - self._mission_verified_s < MISSION_FRESH_S and \
-            (total is None or total == len(self.mission))
+            (total is None or total == len(self.mission)) and \
+            self.telemetry.mission_id == self._mission_id_verified
         self._transfer = MissionRevision(
             self.link, self._clock, last_good=self.mission, target=target,
             current_seq=lambda: self.telemetry.current_seq or 0,

@@ -116,6 +116,7 @@ class TelemetryModel:
         self.armed = False
         self.current_seq: int | None = None
         self.mission_total: int | None = None  # MISSION_CURRENT.total (MAVLink 2 extension)
+        self.mission_id = 0  # MISSION_CURRENT.mission_id (ArduPilot 4.5+: changes with the plan)
         self.boot_count = 0
         self._last_boot_ms: int | None = None
         self._rejected = {r.value: 0 for r in Rejection}
@@ -161,6 +162,7 @@ class TelemetryModel:
             self.current_seq = int(msg.seq)
             total = int(getattr(msg, "total", 0) or 0)
             self.mission_total = total if 0 < total < 65535 else None
+            self.mission_id = int(getattr(msg, "mission_id", 0) or 0)
         elif kind == "SYSTEM_TIME":
             boot_ms = int(msg.time_boot_ms)
             if self._last_boot_ms is not None and boot_ms + 2000 < self._last_boot_ms:

@@ -1,0 +1,164 @@
+"""The daemon's `PlannerPort` over the real DDRRT (`planning.ddrrt`) and the STA map.
+
+One `plan(request, stop, progress)` call builds the collision world of the map
+(`planning.collision.CollisionWorld.from_map`, built once) plus the sensed obstacles (a small
+box per contact point, inflated by the world's safety radius) and the intruder tracks
+(constant velocity, time-indexed), picks the rejoin waypoint (the first mission waypoint
+past every threatening contact), asks the map's router for the cell route from the
+aircraft's cell to the rejoin waypoint's cell, and runs `DDRRT.solve` with the injected stop
+condition. The continuation is thinned to mission waypoints by greedy shortcuts, each straight leg
+checked against the same world. The planner's own decision trace
+(ENTER_SDR / REROUTE / LAYER_CHANGE) is replayed to the supervisor as progress before the
+decision — the DDRRT reports its trace when `solve` returns, not live.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from daemon import supervisor as sv
+
+OBSTACLE_BOX_HALF_M = 5.0
+OBSTACLE_BOX_HEIGHT_M = 50.0
+
+
+def planner_for(sta_map: Any, cfg: Any) -> sv.PlannerPort:
+    """The DDRRT port for a loaded map; without a map, a port that never finds a solution."""
+    if sta_map is None:
+        from daemon.app import NoPlanner
+
+        return NoPlanner()
+    return DdrrtPort(sta_map, r_safe_m=cfg.supervisor.r_safe_m,
+                     layer=cfg.map.layer if cfg.map.layer >= 0 else None)
+
+
+def rejoin_index(route: np.ndarray, obstacles: np.ndarray, clearance_m: float) -> int:
+    """Index of the first route waypoint past every contact point (along the route) and at
+    least `clearance_m` from all of them; the last waypoint if none qualifies."""
+    if len(obstacles) == 0:
+        return min(1, len(route) - 1)
+    d = np.linalg.norm(route[:, None, :2] - obstacles[None, :, :2], axis=-1).min(axis=1)
+    nearest_leg = int(np.argmin(d))
+    for j in range(max(nearest_leg, 1), len(route)):
+        if d[j] >= clearance_m:
+            return j
+    return len(route) - 1
+
+
+class DdrrtPort:
+    """`PlannerPort` running `planning.ddrrt.DDRRT` on an `StaMap`."""
+
+    def __init__(self, sta_map: Any, *, r_safe_m: float, layer: int | None = None,
+                 params: Any = None, seed: int = 0) -> None:
+        from planning.collision import CollisionWorld
+        from planning.ddrrt import DdrrtParams
+        from planning.ddrrt.routing import MapRouter
+
+        self.sta_map = sta_map
+        self._world_factory: Callable[[], Any] = lambda: CollisionWorld.from_map(sta_map)
+        self._router = MapRouter(sta_map)
+        self._params = params if params is not None else DdrrtParams()
+        self._r_safe_m = r_safe_m
+        self._layer = layer
+        self._seed = seed
+        self.last_result: Any = None
+
+    def plan(self, request: sv.PlanRequest, stop: Any,
+             progress: Callable[[sv.Phase], None]) -> sv.PlannerDecision:
+        from planning.collision import Intruder
+        from planning.ddrrt import DDRRT, AircraftState, EventKind, PlanProblem
+        from planning.protocols import PlanStatus
+
+        m = self.sta_map
+        pid = request.plan_id
+        x, y, alt = request.position
+        layer = self._layer if self._layer is not None else m.layer_of_altitude(alt)
+        if layer is None:
+            return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
+                                      reason=f"altitude {alt:.0f} m is in no map layer")
+        route = np.asarray(request.route, dtype=float).reshape(-1, 3)
+        if len(route) == 0:
+            return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason="no route ahead")
+        obstacles = np.asarray(request.obstacles, dtype=float).reshape(-1, 3)
+        j = rejoin_index(route, obstacles, 2.0 * self._r_safe_m)
+        goal = route[j]
+        cells = m.locate(np.array([[x, y], goal[:2]]), layer)
+        if cells[0] < 0 or cells[1] < 0:
+            return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason=(
+                f"{'aircraft' if cells[0] < 0 else 'rejoin waypoint'} is in no free cell "
+                f"of layer {layer}"))
+        routes = self._router.alternatives(int(cells[0]), int(cells[1]), 1)
+        if not routes:
+            return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
+                                      reason="no cell route to the rejoin waypoint")
+        world = self._world_factory()
+        for k, (ox, oy, oz) in enumerate(obstacles):
+            world.add_box(ox - OBSTACLE_BOX_HALF_M, oy - OBSTACLE_BOX_HALF_M,
+                          ox + OBSTACLE_BOX_HALF_M, oy + OBSTACLE_BOX_HALF_M,
+                          oz - OBSTACLE_BOX_HEIGHT_M, oz + OBSTACLE_BOX_HEIGHT_M, id=f"c{k}")
+        world.set_intruders([Intruder(tuple(p), tuple(v), 0.0, self._r_safe_m, id=f"i{k}")
+                             for k, (p, v) in enumerate(request.intruders)])
+        wps = self._router.waypoints(routes[0])
+        problem = PlanProblem(
+            start=AircraftState(x, y, alt, request.course_rad, 0.0),
+            goal_xy=(float(goal[0]), float(goal[1])), waypoints=wps[1:] if len(wps) > 1 else wps,
+            route_cells=routes[0], layer=layer)
+        planner = DDRRT(m, world, self._params, seed=self._seed + pid)
+        result = planner.solve(problem, stop)
+        self.last_result = result
+        for ev in result.events:
+            phase = {EventKind.ENTER_SDR: sv.Phase.SDR, EventKind.REROUTE: sv.Phase.REROUTE,
+                     EventKind.LAYER_CHANGE: sv.Phase.LAYER_CHANGE}.get(ev.kind)
+            if phase is not None:
+                progress(phase)
+        kinds = {ev.kind for ev in result.events}
+        edges = _tree_edges(result)
+        if result.status is not PlanStatus.EXACT or result.path is None:
+            return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
+                                      reason=f"DDRRT {result.status.value} after "
+                                      f"{result.samples} samples", tree_edges=edges,
+                                      samples=result.samples)
+        kind = (sv.DecisionKind.LAYER_CHANGE if EventKind.LAYER_CHANGE in kinds else
+                sv.DecisionKind.REROUTE if EventKind.REROUTE in kinds else
+                sv.DecisionKind.CONTINUATION)
+        waypoints = thin_path(result.path.poses[:, :3], world)
+        return sv.PlannerDecision(pid, kind, waypoints=waypoints, rejoin_index=j,
+                                  replace_current=True,
+                                  reason=f"DDRRT exact after {result.samples} samples, "
+                                  f"{len(waypoints)} waypoints, rejoin route[{j}]",
+                                  tree_edges=edges, samples=result.samples)
+
+
+def thin_path(xyz: np.ndarray, world: Any | None = None) -> tuple[sv.Waypoint, ...]:
+    """Mission waypoints along a planned path (the start dropped): greedy shortcuts, each
+    new straight leg checked with `world.segments_free` (all vertices when no world)."""
+    n = len(xyz)
+    if n < 2:
+        return ()
+    if world is None:
+        idx = list(range(1, n))
+    else:
+        idx = []
+        i = 0
+        while i < n - 1:
+            cand = np.arange(n - 1, i, -1)
+            free = world.segments_free(np.repeat(xyz[i:i + 1], len(cand), axis=0), xyz[cand])
+            j = int(cand[np.argmax(free)]) if free.any() else i + 1
+            idx.append(j)
+            i = j
+    return tuple((float(xyz[k, 0]), float(xyz[k, 1]), float(xyz[k, 2])) for k in idx)
+
+
+def _tree_edges(result: Any, limit: int = 2000) -> tuple[tuple[sv.Waypoint, sv.Waypoint], ...]:
+    xy = np.asarray(result.forest_xy)
+    parent = np.asarray(result.forest_parent)
+    out = []
+    for i in range(min(len(xy), limit)):
+        p = int(parent[i])
+        if p >= 0:
+            out.append(((float(xy[p, 0]), float(xy[p, 1]), 0.0),
+                        (float(xy[i, 0]), float(xy[i, 1]), 0.0)))
+    return tuple(out)

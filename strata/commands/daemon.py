@@ -1,0 +1,120 @@
+"""`strata daemon`: run the companion daemon; `strata bench daemon`: measure its I/O side.
+
+`strata daemon [--config PATH] [--check-config] [--connect CONN] [--map MAP.sta] ...`:
+the configuration comes from `/etc/strata/strata.toml` (or `--config`), the flags override
+it, so a loop-in test needs no file. SIGTERM/SIGINT stop it cleanly (within about 1 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "daemon",
+        help="run the companion daemon (MAVLink, supervision, revised missions, zenoh)",
+        description="The Strata companion daemon. Reads its TOML config (default "
+        "/etc/strata/strata.toml); flags override the file.",
+    )
+    p.add_argument("--config", metavar="PATH", default=None,
+                   help="config file (default /etc/strata/strata.toml if it exists)")
+    p.add_argument("--check-config", action="store_true",
+                   help="validate the config (and the flags), print it, exit")
+    p.add_argument("--connect", metavar="CONN", default=None,
+                   help="pymavlink connection string, e.g. udpin:127.0.0.1:14550, "
+                   "udpout:127.0.0.1:14550, tcp:127.0.0.1:5760, /dev/ttyACM0")
+    p.add_argument("--map", metavar="MAP.sta", default=None, help="the STA map to plan on")
+    p.add_argument("--vehicle", default=None, help="vehicle name (zenoh key strata/<vehicle>/)")
+    p.add_argument("--log-dir", default=None, help="directory for decisions.jsonl and the tlog")
+    p.add_argument("--no-zenoh", action="store_true", help="do not open a zenoh session")
+    p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
+                   help="zenoh listen endpoint (repeatable), e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (tests, demos)")
+    p.set_defaults(func=run)
+
+
+def _config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    from daemon import config
+
+    cfg, path = config.load(args.config)
+    cfg = config.with_overrides(
+        cfg, connect=args.connect, map_path=args.map, log_dir=args.log_dir,
+        vehicle=args.vehicle, zenoh_enabled=False if args.no_zenoh else None,
+        zenoh_listen=tuple(args.zenoh_listen) if args.zenoh_listen else None,
+        zenoh_connect=tuple(args.zenoh_connect) if args.zenoh_connect else None)
+    if cfg.mavlink.signing_key_file:
+        config.read_signing_key(cfg.mavlink.signing_key_file)  # fails here, not mid-flight
+    return cfg, path
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    cfg, path = _config(args)
+    if args.check_config:
+        print(json.dumps({"config": str(path) if path else "(built-in defaults)",
+                          "valid": True, "settings": asdict(cfg)}, indent=2))
+        return 0
+    from daemon.app import Daemon
+    from daemon.planner_adapter import planner_for
+
+    sta_map = None
+    if cfg.map.path:
+        import sta_maps
+
+        sta_map = sta_maps.load(cfg.map.path)
+    daemon = Daemon(cfg, planner=planner_for(sta_map, cfg), sta_map=sta_map)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"strata daemon: connecting {cfg.mavlink.connect}", file=sys.stderr, flush=True)
+    return daemon.run(stop, duration_s=args.duration)
+
+
+def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    p = bench_subparsers.add_parser(
+        "daemon",
+        help="detect → revised mission verified latency; CPU/RSS at 50 Hz telemetry",
+        description="Runs the SITL (SimpleCore + MavlinkServer) in a child process on "
+        "loopback UDP and measures the daemon's mission revision latency for a 30-item "
+        "mission, then the whole daemon's CPU and RSS when nominal at 50 Hz telemetry.",
+    )
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--scenario", choices=("detour", "grow", "tail", "all"), default="all")
+    p.add_argument("--sitl-rate", type=float, default=50.0,
+                   help="SITL loop rate, Hz (ArduPlane's main loop runs at 50 Hz)")
+    p.add_argument("--load-seconds", type=float, default=10.0)
+    p.add_argument("--map", default=None, help="an STA map to hold during the load test")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=bench)
+
+
+def bench(args: argparse.Namespace) -> int:
+    from daemon.bench import SCENARIOS, nominal_load, revision_latency
+
+    out: dict[str, object] = {}
+    scenarios = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    for sc in scenarios:
+        r = revision_latency(args.repeats, scenario=sc, sitl_rate_hz=args.sitl_rate)
+        out[f"revision_{sc}"] = r
+        if not args.json:
+            print(f"revision {sc:6s} (30 items, SITL {args.sitl_rate:g} Hz, loopback UDP): "
+                  f"median {r['median_ms']:.0f} ms, p90 {r['p90_ms']:.0f} ms, "
+                  f"max {r['max_ms']:.0f} ms, results {r['results']}", flush=True)
+    load = nominal_load(args.load_seconds, 50.0, args.map)
+    out["nominal_50hz"] = load
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"nominal at 50 Hz: CPU {load['cpu_pct_one_core']} % of one core, RSS "
+              f"{load['rss_mb']} MB, {load['messages_per_s']} msg/s, phase {load['phase']}, "
+              f"map cells {load['map_cells']}")
+    return 0

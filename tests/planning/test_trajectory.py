@@ -10,6 +10,7 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from planning import dubins
 from planning import trajectory as T  # noqa: N812
 from tests.planning._checker import ShapelyChecker
 
@@ -285,7 +286,50 @@ def test_every_trajectory_is_continuous_bounded_in_curvature_and_ends_at_the_goa
     assert np.all(_menger(pts[:, :2]) <= (1 / r) * (1 + 1e-3) + 1e-9)
     assert tr.max_curvature <= (1 / r) * (1 + 1e-12)
     assert tr.length_m == pytest.approx(sum(leg.length_m for leg in tr.legs))
+    line = shapely.linestrings(w)
     for leg in tr.legs:
         assert leg.kind in (T.LegKind.DUBINS, T.LegKind.ODE)
         if leg.kind is T.LegKind.ODE:
             assert abs(leg.path.bank_rad) <= bank + 1e-12
+        # Eq. 4.2.5 moves waypoints along their legs only, never past the next waypoint.
+        gx, gy, _ = leg.goal_pose
+        assert shapely.distance(line, shapely.Point(gx, gy)) < 1e-6 * (1 + tr.length_m)
+        if leg.follows_leg:
+            xy = leg.path.sample(spacing)[:, :2]
+            first = leg.path.primitives[1]  # the straight part lies on the flying leg
+            assert isinstance(first, dubins.Line)
+            sx, sy = first.start_x_m, first.start_y_m
+            assert shapely.distance(line, shapely.Point(sx, sy)) < 1e-6 * (1 + tr.length_m)
+            assert len(xy) >= 2
+
+
+@settings(max_examples=25, deadline=None)
+@given(polylines(), st.floats(15.0, 40.0), st.floats(math.radians(15), math.radians(50)))
+def test_the_source_condition_also_gives_continuous_flyable_trajectories(
+        w: np.ndarray, v: float, bank: float) -> None:
+    r = T.turn_radius_m(v, bank)
+    tr = T.plan_trajectory(w, 200.0, v, bank, None, spacing_m=max(r / 15.0, 1.0),
+                           condition=T.LegCondition.EQ_4_2_4)
+    pts = tr.samples
+    np.testing.assert_allclose(pts[-1, :2], w[-1], atol=1e-6 * (1 + tr.length_m))
+    assert np.all(_menger(pts[:, :2]) <= (1 / r) * (1 + 1e-3) + 1e-9)
+    assert tr.flyable
+
+
+def test_a_blocked_ode_candidate_gives_way_to_the_next_closest() -> None:
+    v, bank = 25.0, math.radians(30.0)
+    plain = T.plan_trajectory(ZIGZAG, 250.0, v, bank, None, spacing_m=2.0)
+    j, ode = next((k, leg) for k, leg in enumerate(plain.legs) if leg.kind is T.LegKind.ODE)
+    arc = ode.path.sample(2.0)
+    mid = arc[len(arc) * 2 // 3]
+    rock = shapely.Point(mid[0], mid[1]).buffer(4.0)
+    checker = ShapelyChecker([rock], 8.0)
+    tr = T.plan_trajectory(ZIGZAG, 250.0, v, bank, checker, spacing_m=2.0)
+    leg = tr.legs[j]
+    assert leg.free and leg.kind in (T.LegKind.ODE, T.LegKind.DUBINS)
+    if leg.kind is T.LegKind.ODE:
+        assert leg.path.bank_rad != ode.path.bank_rad
+        assert leg.end_gap_m >= ode.end_gap_m  # the next closest, not a better one
+    assert tr.ok
+    fine = tr.sample(0.5)
+    assert np.all(shapely.distance(rock, shapely.points(fine[:, :2])) >= 8.0 - 1e-6)

@@ -13,8 +13,9 @@ Implements `sitl.core.MissionStore`. Behaviour copied from ArduPilot (read, not 
   run on (AP_Mission::replace_cmd: "replacing the current active command will have no
   effect until the command is restarted"); when it is reached, the next item is read from
   the store as it is then, and if none is left the mission is complete.
-  `reload_changed_active=True` instead reloads the active command when its stored item
-  changes (closer to ArduPilot 4.5+'s mission-change handling); the default is run-on.
+  Re-entering AUTO (`start()`) re-reads the current item from the store, as
+  AP_Mission::resume does. `reload_changed_active=True` instead reloads the active command
+  as soon as its stored item is replaced; the default is ArduPilot's run-on.
 - `version` increases on every change of the items, of home, and of the current item, so
   the guidance notices an in-flight change by comparing one integer.
 """
@@ -137,14 +138,14 @@ class Store:
     def start(self) -> bool:
         """Begin or resume the mission on entering AUTO (ArduPlane MIS_RESTART=0: resume).
 
-        Starts at item 1 if nothing was current yet or the mission had completed; returns
-        False if there is no item to fly.
+        Like AP_Mission::resume: a completed mission, or one with nothing current, starts
+        at item 1; otherwise the current item is re-read from the store ("cache
+        coherence"), so a change made while out of AUTO is flown, and a current index the
+        mission no longer has restarts it. False if there is no item to fly.
         """
         if len(self._items) < 2:
             return False
-        if self._active is not None and 0 < self._current < len(self._items):
-            return True
-        if self._complete or self._current == 0 or self._current >= len(self._items):
+        if self._complete or not 0 < self._current < len(self._items):
             self._load(1)
         else:
             self._load(self._current)

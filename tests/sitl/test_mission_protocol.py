@@ -157,6 +157,21 @@ def test_replacing_the_current_item_in_auto_lets_the_loaded_command_run_on() -> 
     assert store.items[3].x == wp(3, 8888.0).x
 
 
+def test_re_entering_auto_re_reads_the_current_item_like_ap_mission_resume() -> None:
+    store = Store(HOME)
+    for it in mission(5)[1:]:
+        store.append(it)
+    store.set_current(3)
+    store.replace(3, wp(3, 6666.0))
+    assert store.active_item is not None and store.active_item.x != wp(3, 6666.0).x
+    assert store.start() and store.current == 3
+    assert store.active_item is not None and store.active_item.x == wp(3, 6666.0).x
+    store.truncate(3)
+    assert store.start() and store.current == 1, "a current item that is gone restarts"
+    store.truncate(1)
+    assert not store.start() and not store.set_current(1), "nothing to fly with home only"
+
+
 def test_reload_option_flies_the_changed_current_item() -> None:
     store = Store(HOME, reload_changed_active=True)
     for it in mission(4)[1:]:

@@ -336,6 +336,19 @@ class Trajectory:
     def ok(self) -> bool:
         return self.collision_checked and self.flyable and all(leg.free for leg in self.legs)
 
+    def summary(self) -> dict[str, object]:
+        """A JSON-ready record: verdicts, lengths and each leg's kind and reason."""
+        return {
+            "ok": self.ok, "flyable": self.flyable, "collision_checked": self.collision_checked,
+            "length_m": self.length_m, "radius_m": self.radius_m,
+            "airspeed_mps": self.airspeed_mps, "max_bank_rad": self.max_bank_rad,
+            "max_curvature_per_m": self.max_curvature, "samples": len(self.poses),
+            "legs": [{"index": leg.index, "kind": leg.kind.value, "reason": leg.reason,
+                      "length_m": leg.length_m, "follows_leg": leg.follows_leg,
+                      "condition_4_2_4": leg.condition_4_2_4, "end_gap_m": leg.end_gap_m,
+                      "free": leg.free} for leg in self.legs],
+        }
+
     def sample(self, spacing_m: float) -> np.ndarray:
         """(N, 3) x_m, y_m, alt_amsl_m every ≤ `spacing_m` along every leg."""
         return self.sample_poses(spacing_m)[:, :3]

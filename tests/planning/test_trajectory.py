@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -217,6 +218,10 @@ def test_no_checker_is_flagged_unchecked() -> None:
     tr = T.plan_trajectory(WAYPOINTS, 300.0, 25.0, 0.5, None)
     assert not tr.collision_checked and not tr.ok and tr.flyable
     assert all(leg.free is None for leg in tr.legs)
+    record = json.loads(json.dumps(tr.summary()))
+    assert record["ok"] is False and record["collision_checked"] is False
+    assert [leg["kind"] for leg in record["legs"]] == ["dubins"] * (len(WAYPOINTS) - 1)
+    assert record["length_m"] == pytest.approx(tr.length_m)
 
 
 def test_altitudes_are_interpolated_per_leg_and_inside_a_layer_check() -> None:

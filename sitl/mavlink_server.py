@@ -259,12 +259,14 @@ class MavlinkServer:
     @property
     def local_address(self) -> tuple[str, int] | None:
         """The socket's bound (host, port) for UDP/TCP connections (port 0 gets a free one)."""
-        port = getattr(self._conn, "port", None)
-        try:
-            host, p = port.getsockname()[:2]  # type: ignore[union-attr]
-        except (AttributeError, OSError):
-            return None
-        return str(host), int(p)
+        for name in ("listen", "port"):  # tcpin keeps its listening socket apart
+            sock = getattr(self._conn, name, None)
+            try:
+                host, p = sock.getsockname()[:2]  # type: ignore[union-attr]
+            except (AttributeError, OSError, TypeError):
+                continue
+            return str(host), int(p)
+        return None
 
     def statistics(self) -> ServerStatistics:
         return ServerStatistics(self._n_in, self._n_out, self._n_bad, self._n_sig_rejected,

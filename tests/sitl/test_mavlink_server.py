@@ -420,3 +420,23 @@ def test_garbage_and_foreign_traffic_do_not_disturb_the_server(rig: Rig) -> None
             break
     assert got and got[-1].get_type() == "COMMAND_ACK" and got[-1].result == 0
     assert rig.server.statistics().bad_data > 0
+
+
+def test_server_listens_on_tcp_too() -> None:
+    core = SimpleCore(HOME)
+    server = MavlinkServer(core, "tcpin:127.0.0.1:0", clock=time.monotonic)
+    address = server.local_address
+    assert address is not None and address[1] > 0
+    gcs: Any = mavutil.mavlink_connection(f"tcp:127.0.0.1:{address[1]}", source_system=255,
+                                          dialect="ardupilotmega")
+    try:
+        gcs.mav.command_long_send(1, 1, 512, 0, 148.0, 0, 0, 0, 0, 0, 0)
+        ack = None
+        deadline = time.monotonic() + 3.0
+        while ack is None and time.monotonic() < deadline:
+            server.poll(time.monotonic())
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.05)
+        assert ack is not None and ack.command == 512 and ack.result == 0
+    finally:
+        gcs.close()
+        server.close()

@@ -241,11 +241,28 @@ class RouteGraph:
             setattr(self, name, getattr(self, name)[order])
         self._indptr = np.searchsorted(self.edge_src, np.arange(n + 1)).astype(np.int64)
         self._n = n
+        self._is_bridge = self._bridges()
+        self._py = (self.edge_kind.tolist(), self.edge_ref.tolist(), self.edge_w.tolist(),
+                    self.cells.tolist())
         # Python-side adjacency for the search loops (lists are faster than numpy scalars).
         self._adj: list[list[tuple[int, float, int]]] = [[] for _ in range(n)]
         for e, (s, d, wt) in enumerate(zip(self.edge_src.tolist(), self.edge_dst.tolist(),
                                            self.edge_w.tolist(), strict=True)):
             self._adj[s].append((d, wt, e))
+
+    def _bridges(self) -> list[bool]:
+        """Per directed edge: is its undirected edge a bridge of the underlying graph? Every
+        path between the two sides must cross a bridge, and removing edges (exclusions,
+        Yen's bans) never un-bridges one, so a banned bridge out of a spur node proves the
+        spur infeasible without a search (real STA layers are mostly trees of cells)."""
+        import networkx as nx
+
+        g = nx.Graph()
+        g.add_nodes_from(range(self._n))
+        g.add_edges_from(zip(self.edge_src.tolist(), self.edge_dst.tolist(), strict=True))
+        bridges = {frozenset(e) for e in nx.bridges(g)}
+        return [frozenset((a, b)) in bridges for a, b in
+                zip(self.edge_src.tolist(), self.edge_dst.tolist(), strict=True)]
 
     def _link_edges(self, cone: ClimbCone, world: CollisionChecker | None,
                     extra_m: float) -> tuple[np.ndarray, ...]:
@@ -301,11 +318,11 @@ class RouteGraph:
         return ok, bad_nodes
 
     def _route(self, nodes: Sequence[int], edges: Sequence[int]) -> CellRoute:
-        trans = tuple(Transition(TransitionKind.PORTAL if self.edge_kind[e] == 0
-                                 else TransitionKind.LINK, int(self.edge_ref[e]))
-                      for e in edges)
-        return CellRoute(tuple(int(self.cells[n]) for n in nodes), trans,
-                         float(sum(self.edge_w[e] for e in edges)))
+        kinds, refs, wts, cells = self._py
+        trans = tuple(Transition(TransitionKind.PORTAL if kinds[e] == 0 else
+                                 TransitionKind.LINK, refs[e]) for e in edges)
+        return CellRoute(tuple(cells[n] for n in nodes), trans,
+                         float(sum(wts[e] for e in edges)))
 
     # ------------------------------------------------------------------ k shortest
     def k_shortest(self, src_cell: int, dst_cell: int, k: int = 5, *,
@@ -344,14 +361,27 @@ class RouteGraph:
         cand: list[tuple[float, int, bool, tuple]] = []
         counter = 0
         wts = searcher.w
+        bridge = self._is_bridge
         while len(found) < k:
             nodes, edges, dev = found[-1]
             root_cost = sum(wts[e] for e in edges[:dev])
+            # Common prefix (in nodes) of every found path with this one: a found path bans
+            # its edge i at spur i iff it shares the root nodes[:i + 1].
+            shared = []
+            for fn, fe, _ in found:
+                n = 0
+                for u, v in zip(fn, nodes, strict=False):
+                    if u != v:
+                        break
+                    n += 1
+                shared.append((n, fe))
             for i in range(dev, len(nodes) - 1):
                 if i > dev:
                     root_cost += wts[edges[i - 1]]
                 root = nodes[:i + 1]
-                banned = {fe[i] for fn, fe, _ in found if fn[:i + 1] == root}
+                banned = {fe[i] for n, fe in shared if n >= i + 1 and i < len(fe)}
+                if any(bridge[e] for e in banned):
+                    continue  # every path from the spur node crosses a banned bridge
                 bound, exact = searcher.spur_bound(root, banned)
                 if bound == math.inf:
                     continue
@@ -576,18 +606,22 @@ def bench_layer(target_cells: int, seed: int) -> StaMap:
 def bench_routes(clock: Callable[[], float], *, target_cells: int = 5000, k: int = 5,
                  n_queries: int = 20, seed: int = 0,
                  dfs_sizes: Sequence[int] = (20, 40, 80, 160, 320),
-                 dfs_limit_s: float = 2.0) -> RoutesBench:
+                 dfs_limit_s: float = 2.0, sta_map: StaMap | None = None,
+                 layer: int = 0) -> RoutesBench:
     """Time `k_shortest` against networkx's `shortest_simple_paths` (the anchor) on random
-    far-apart pairs of one connected component, and the DFS listing on growing maps."""
+    pairs of the largest connected component of a layer (a seeded occupancy-grid layer of
+    about `target_cells` cells, or `layer` of `sta_map`), and the DFS listing on growing
+    grid maps."""
     import networkx as nx
 
-    sta = bench_layer(target_cells, seed)
-    graph = RouteGraph(sta)
+    sta = bench_layer(target_cells, seed) if sta_map is None else sta_map
+    graph = RouteGraph(sta, [layer] if sta_map is not None else None)
     rng = np.random.default_rng(seed)
     comp = _largest_component(graph)
     g = nx.Graph()
     for (a, b), w in zip(sta.portal_cells.tolist(), sta.portal_weight_m.tolist(), strict=True):
-        g.add_edge(a, b, weight=w)
+        if sta.cell_layer[a] == graph.layers[0] or sta_map is None:
+            g.add_edge(a, b, weight=w)
     ours, theirs, same = [], [], True
     for _ in range(n_queries):
         a, b = (int(v) for v in rng.choice(comp, 2, replace=False))
@@ -613,7 +647,7 @@ def bench_routes(clock: Callable[[], float], *, target_cells: int = 5000, k: int
                                   clock=clock)
         growth.append((small.n_cells, len(res.routes), res.elapsed_s,
                        res.status is not DfsStatus.COMPLETE))
-    return RoutesBench(sta.n_cells, int(sta.portal_cells.shape[0]), k, n_queries,
+    return RoutesBench(graph.n_nodes, graph.n_edges // 2, k, n_queries,
                        float(np.median(ours) * 1e3), float(np.max(ours) * 1e3),
                        float(np.median(theirs) * 1e3), bool(same), tuple(growth))
 

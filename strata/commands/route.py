@@ -309,6 +309,9 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--k", type=int, default=5)
     r.add_argument("--queries", type=int, default=20)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--map", default=None, help="time a layer of this .sta map instead of the "
+                   "seeded occupancy-grid layer")
+    r.add_argument("--layer", type=int, default=0, help="layer of --map (default 0)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=_bench_routes)
 
@@ -364,10 +367,18 @@ def _bench_routes(args: argparse.Namespace) -> int:
 
     if args.cells < 50 or args.k < 1 or args.queries < 1:
         raise UserError("--cells must be ≥ 50, --k and --queries ≥ 1")
+    sta = None
+    if args.map is not None:
+        from sta_maps.io import load
+
+        sta = load(args.map)
+        if not 0 <= args.layer < len(sta.layers):
+            raise UserError(f"--layer {args.layer}: the map has {len(sta.layers)} layers")
     res = bench_routes(time.perf_counter, target_cells=args.cells, k=args.k,
-                       n_queries=args.queries, seed=args.seed)
+                       n_queries=args.queries, seed=args.seed, sta_map=sta, layer=args.layer)
     obj = dataclasses.asdict(res)
-    lines = [f"layer: {res.n_cells} cells, {res.n_portals} portals; k={res.k}, "
+    source = f"{args.map} layer {args.layer}" if args.map else "occupancy-grid layer"
+    lines = [f"{source}: {res.n_cells} cells, {res.n_portals} portals; k={res.k}, "
              f"{res.n_queries} queries (seeded)",
              f"  yen (scipy dijkstra): median {res.yen_median_ms:.2f} ms, "
              f"max {res.yen_max_ms:.2f} ms",

@@ -92,6 +92,7 @@ class Event:
     detail: str
     cells: tuple[int, ...] = ()
     budget: SdrBudget | None = None
+    t_s: float | None = None  # the injected clock's time, when a clock was given
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,7 @@ class DdrrtParams:
     allow_layer_change: bool = True
     follow_layer_change: bool = True
     max_flight_path_angle_rad: float = math.radians(8.0)
+    layer_change_candidates: int = 30  # forest nodes tried as climb starts
     chord_tol_m: float = 1.0
     heading_weight_m: float | None = None  # None: R for fixed-wing, 0 holonomic
     time_indexed: bool = True
@@ -244,6 +246,14 @@ class _Run:
     last_safe_node: int = 0
     first_collision_sample: int | None = None
     first_collision_time: float | None = None
+    clock: Callable[[], float] | None = None
+    seq_id: int = 0
+    goal_extended: set[tuple[int, int, int]] = field(default_factory=set)
+
+
+_DECISIONS = frozenset({EventKind.SDR_BREACHED, EventKind.REROUTE, EventKind.LAYER_CHANGE,
+                        EventKind.NO_SOLUTION})
+"""Events that answer an obstacle: a way around it, a new route, a new layer, or none."""
 
 
 class DDRRT:
@@ -304,13 +314,18 @@ class DDRRT:
         run.node_sample.append(run.samples)
         return i
 
+    def _event(self, run: _Run, event: Event) -> None:
+        if run.clock is not None:
+            event = replace(event, t_s=run.clock())
+        run.events.append(event)
+
     def _mark_collision(self, run: _Run, node: int, ext: Extension, clock: Callable[[], float]
                         | None) -> None:
         p = run.forest.pose[node]
         run.collisions.append((float(p[X]), float(p[Y]), ext.end_x_m, ext.end_y_m))
         if run.first_collision_sample is None:
             run.first_collision_sample = run.samples
-            run.first_collision_time = clock() if clock is not None else None
+            run.first_collision_time = run.clock() if run.clock is not None else None
 
     def _cell_of(self, run: _Run, xy: np.ndarray) -> tuple[int, int]:
         """(route index, global cell) of a point: the earliest route cell from route_pos on that
@@ -355,7 +370,7 @@ class DDRRT:
             return True
         while (not run.seq.at_goal
                and math.dist(pos, run.seq.target) <= self.params.waypoint_tol_m):
-            run.events.append(Event(EventKind.WAYPOINT_REACHED, run.samples,
+            self._event(run, Event(EventKind.WAYPOINT_REACHED, run.samples,
                                     f"waypoint {run.seq.active} reached"))
             run.seq = run.seq.advance()
             run.last_safe_node = node
@@ -384,7 +399,7 @@ class DDRRT:
         run.schedule = SdrSchedule(window, run.budget.branches)
         run.mode = Mode.SDR
         run.active_tree = int(run.forest.tree[run.last_safe_node])
-        run.events.append(Event(EventKind.ENTER_SDR, run.samples,
+        self._event(run, Event(EventKind.ENTER_SDR, run.samples,
                                 f"bias {run.bias.pct} % ≤ {run.bias.rule.sdr_threshold_pct} %: "
                                 f"SDR in cells {list(window)}; {run.budget.describe()}",
                                 window, run.budget))
@@ -429,19 +444,16 @@ class DDRRT:
     def _after_breach(self, run: _Run) -> None:
         sched = run.schedule
         assert sched is not None
-        run.events.append(Event(EventKind.SDR_BREACHED, run.samples,
+        self._event(run, Event(EventKind.SDR_BREACHED, run.samples,
                                 f"tree rooted in cell {sched.current_cell} after {sched.used} "
                                 f"of {sched.budget} SDR seeds", sched.window))
         last = sched.current_cell
         run.route_pos = run.route.index(last) if last in run.route else run.route_pos
+        # Waypoints in the cells behind the breach (a pinch point on the breached cell's side
+        # included) are behind the aircraft: skip them.
         behind = self._geom(sched.window[:-1])
-        g_last = self._geom((last,))
-        while not run.seq.at_goal:
-            tgt = run.seq.target[None, :]
-            if bool(in_cells(tgt, behind).any()) and not bool(in_cells(tgt, g_last)[0, 0]):
-                run.seq = run.seq.advance()
-            else:
-                break
+        while not run.seq.at_goal and bool(in_cells(run.seq.target[None, :], behind).any()):
+            run.seq = run.seq.advance()
         run.last_safe_node = run.forest.tree_roots[run.active_tree]
         run.mode = Mode.PDR
         run.bias = AdaptiveBias.start(self.params.bias_rule)
@@ -456,7 +468,7 @@ class DDRRT:
         failed = (cur, nxt) if nxt is not None else None
         if failed is not None:
             run.excluded.append(failed)
-        run.events.append(Event(EventKind.SDR_FAILED, run.samples,
+        self._event(run, Event(EventKind.SDR_FAILED, run.samples,
                                 f"SDR spent {sched.used} of {sched.budget} seeds without "
                                 f"breaching {cur} → {nxt}", sched.window, run.budget))
         goal = np.asarray(problem.goal_xy, float)
@@ -467,7 +479,7 @@ class DDRRT:
         routes = [r for r in routes if not _uses_any(r, run.excluded)]
         if routes:
             new_route = routes[0]
-            run.events.append(Event(EventKind.REROUTE, run.samples,
+            self._event(run, Event(EventKind.REROUTE, run.samples,
                                     f"excluding {failed}: reroute {list(new_route)} "
                                     f"({len(routes)} alternatives)", new_route))
             wp = self.router.waypoints(new_route)
@@ -475,6 +487,7 @@ class DDRRT:
             run.seq = WaypointSequence(np.vstack([wp, goal]) if not np.allclose(wp[-1], goal)
                                        else wp)
             run.route = new_route
+            run.seq_id += 1
             run.route_pos = 0
             run.tested_waypoints = set()
             run.bias = AdaptiveBias.start(self.params.bias_rule)
@@ -495,6 +508,7 @@ class DDRRT:
         run = _Run(forest, WaypointSequence(problem.waypoints), tuple(problem.route_cells),
                    problem.layer, s.alt_amsl_m, AdaptiveBias.start(p.bias_rule),
                    LayerQueries(self.checker, problem.layer, s.alt_amsl_m, p.time_indexed))
+        run.clock = clock
         self._last = run
         forest.add((s.x_m, s.y_m, s.alt_amsl_m, s.heading_rad, s.t_s), -1, 0.0, 0.0)
         run.node_sample.append(0)
@@ -537,6 +551,20 @@ class DDRRT:
         """One PDR seed; returns the goal node when the goal is reached."""
         goal_directed = run.bias.goal_directed(float(self.rng.random()))
         target = run.seq.target if goal_directed else self._random_seed(run, problem)
+        if goal_directed:
+            node = run.forest.nearest(float(target[0]), float(target[1]), run.active_tree,
+                                      self._heading_w)
+            key = (node, run.seq_id, run.seq.active)
+            if key in run.goal_extended:
+                # Stall rule (ours): this node already grew toward this waypoint; a fixed-wing
+                # arc from it would only repeat the same edge. Count it as a failed goal
+                # extension so the bias drops and exploration resumes (the holonomic source
+                # never stalls: a straight step always gets closer).
+                run.bias = run.bias.on_collision()
+                if self.params.use_sdr and run.bias.switch_to_sdr:
+                    self._enter_sdr(run)
+                return None
+            run.goal_extended.add(key)
         node, ext, ok = self._try_extend(run, target, run.active_tree)
         if ok:
             new = self._add(run, node, ext)
@@ -556,7 +584,7 @@ class DDRRT:
                     run.forest.pose[node, :2], run.seq.target) / self.params.airspeed_mps
                 if not run.seq.at_goal and not self._point_free(run, run.seq.target, t_wp):
                     run.seq = run.seq.corrupt(wi, self.params.corruption)
-                    run.events.append(Event(EventKind.WAYPOINT_CORRUPTED, run.samples,
+                    self._event(run, Event(EventKind.WAYPOINT_CORRUPTED, run.samples,
                                             f"waypoint {wi} obstructed: "
                                             f"{self.params.corruption.value}"))
         if self.params.use_sdr and run.bias.switch_to_sdr:
@@ -568,16 +596,11 @@ class DDRRT:
         p = self.params
         node = run.last_safe_node
         if p.allow_layer_change and isinstance(self.router, MapRouter):
+            options, node = self._layer_options(run, problem)
             pose = run.forest.pose[node]
-            cell = self._cell_of(run, pose[None, :2])[1]
-            options = self.router.layer_changes(
-                (float(pose[X]), float(pose[Y]), float(pose[PSI])), run.alt_m, cell,
-                np.asarray(problem.goal_xy, float), p.turn_radius_m,
-                p.max_flight_path_angle_rad, self.checker, float(pose[T]), p.airspeed_mps)
-            run.queries.checks += 1 if options else 0
             if options:
                 lc = options[0]
-                run.events.append(Event(EventKind.LAYER_CHANGE, run.samples,
+                self._event(run, Event(EventKind.LAYER_CHANGE, run.samples,
                                         f"layer {lc.from_layer} → {lc.to_layer}: climb "
                                         f"{lc.length_m:.0f} m at "
                                         f"{math.degrees(lc.flight_path_angle_rad):.1f}°, "
@@ -591,9 +614,40 @@ class DDRRT:
                 if not p.follow_layer_change or run.samples >= p.total_samples:
                     return self._result(run, PlanStatus.LAYER_CHANGE, None, clock, head, lc)
                 return self._continue_on_layer(run, problem, lc, head, stop, clock)
-        run.events.append(Event(EventKind.NO_SOLUTION, run.samples,
+        self._event(run, Event(EventKind.NO_SOLUTION, run.samples,
                                 "no route avoids the failed transitions on any reachable layer"))
         return self._result(run, PlanStatus.NO_SOLUTION, node, clock)
+
+    def _layer_options(self, run: _Run, problem: PlanProblem) -> tuple[list[LayerChange], int]:
+        """Layer changes from the last safe node, else from other nodes of the forest nearest
+        to the goal first (a climb needs room: a spiral of radius R must fit)."""
+        assert isinstance(self.router, MapRouter)
+        p = self.params
+        f = run.forest
+        goal = np.asarray(problem.goal_xy, float)
+        order = np.argsort(np.hypot(f.pose[: f.n, X] - goal[0], f.pose[: f.n, Y] - goal[1]))
+        candidates = [run.last_safe_node] + [int(i) for i in order[: p.layer_change_candidates]
+                                             if int(i) != run.last_safe_node]
+
+        def motion(a: np.ndarray, b: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
+            run.queries.checks += 1
+            run.queries.motion_checks += 1
+            if p.time_indexed:
+                return self.checker.segments_free(a, b, t0, t1)
+            return self.checker.segments_free(a, b)
+
+        for node in candidates:
+            pose = f.pose[node]
+            cell = self._cell_of(run, pose[None, :2])[1]
+            if cell < 0:
+                continue
+            options = self.router.layer_changes(
+                (float(pose[X]), float(pose[Y]), float(pose[PSI])), run.alt_m, cell, goal,
+                p.turn_radius_m, p.max_flight_path_angle_rad, motion, float(pose[T]),
+                p.airspeed_mps)
+            if options:
+                return options, node
+        return [], run.last_safe_node
 
     def _continue_on_layer(self, run: _Run, problem: PlanProblem, lc: LayerChange,
                            head: Continuation, stop: StopCondition,
@@ -635,7 +689,8 @@ class DDRRT:
             status = PlanStatus.TIMEOUT
         decision_s = None
         if clock is not None and run.first_collision_time is not None:
-            decision_s = clock() - run.first_collision_time
+            decided = [e.t_s for e in run.events if e.kind in _DECISIONS and e.t_s is not None]
+            decision_s = (decided[0] if decided else clock()) - run.first_collision_time
         run.mode = Mode.DONE
         return PlanResult(
             status=status, path=path, events=tuple(run.events), route=run.route,

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -25,6 +25,7 @@ from planning.ddrrt.sampling import in_cells
 from sta_maps.model import StaMap
 
 Transition = tuple[int, int]
+MotionQuery = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 class Router(Protocol):
@@ -123,7 +124,7 @@ class MapRouter:
 
     def layer_changes(self, pose_xyh: tuple[float, float, float], alt_amsl_m: float,
                       from_cell: int, goal_xy: np.ndarray, turn_radius_m: float | None,
-                      max_fpa_rad: float, checker: object | None = None,
+                      max_fpa_rad: float, motion: MotionQuery | None = None,
                       t_s: float = 0.0, airspeed_mps: float = 1.0) -> list[LayerChange]:
         """Layer changes from `pose_xyh` (Figure 55), nearest layer first.
 
@@ -164,11 +165,10 @@ class MapRouter:
                 end_cell = self.locate(pts[-1, :2], layer)
                 if end_cell < 0:
                     continue
-                if checker is not None:
+                if motion is not None:
                     xyz = np.column_stack([pts[:, 0], pts[:, 1], z])
                     ts = t_s + s / airspeed_mps
-                    ok = checker.segments_free(xyz[:-1], xyz[1:], ts[:-1], ts[1:])  # type: ignore[attr-defined]
-                    if not bool(np.all(ok)):
+                    if not bool(np.all(motion(xyz[:-1], xyz[1:], ts[:-1], ts[1:]))):
                         continue
                 routes = self.alternatives(end_cell, goal_cell, 1)
                 if not routes:

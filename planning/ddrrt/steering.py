@@ -133,6 +133,8 @@ class Steering:
     def chords(self, x: float, y: float, psi: float, ext: Extension) -> np.ndarray:
         """(n + 1, 3) poses at the chord ends of the edge `ext` leaving (x, y, psi)."""
         n = self.chord_count(ext.length_m, ext.curvature_per_m)
+        if n == 1:
+            return np.array([[x, y, psi], [ext.end_x_m, ext.end_y_m, ext.end_heading_rad]])
         s = np.linspace(0.0, ext.length_m, n + 1)
         pts = arc_points(x, y, psi, ext.curvature_per_m, s)
         pts[-1, 0], pts[-1, 1] = ext.end_x_m, ext.end_y_m

@@ -61,21 +61,21 @@ class Forest:
 
     def nearest(self, tx: float, ty: float, tree: int | None, heading_weight_m: float) -> int:
         """Node minimising distance + heading_weight_m·|heading error| to the target, over
-        one tree (or all when `tree` is None)."""
-        p = self.pose[: self.n]
-        if tree is None:
-            idx = None
-            dx, dy = tx - p[:, X], ty - p[:, Y]
-        else:
-            idx = np.flatnonzero(self.tree[: self.n] == tree)
-            dx, dy = tx - p[idx, X], ty - p[idx, Y]
+        one tree (or all when `tree` is None).
+
+        Only the newest tree ever grows (Appendix A makes each new tree the active one), so a
+        tree's nodes are the contiguous range from its root to the next tree's root."""
+        lo, hi = 0, self.n
+        if tree is not None:
+            lo = self.tree_roots[tree]
+            hi = self.tree_roots[tree + 1] if tree + 1 < self.n_trees else self.n
+        p = self.pose[lo:hi]
+        dx, dy = tx - p[:, X], ty - p[:, Y]
         cost = np.hypot(dx, dy)
         if heading_weight_m > 0:
-            psi = p[:, PSI] if idx is None else p[idx, PSI]
-            err = np.abs((np.arctan2(dy, dx) - psi + math.pi) % (2 * math.pi) - math.pi)
-            cost = cost + heading_weight_m * err
-        j = int(np.argmin(cost))
-        return j if idx is None else int(idx[j])
+            err = np.abs((np.arctan2(dy, dx) - p[:, PSI] + math.pi) % (2 * math.pi) - math.pi)
+            cost += heading_weight_m * err
+        return lo + int(np.argmin(cost))
 
     def branch(self, node: int) -> np.ndarray:
         """Node indices from the first root to `node`."""

@@ -210,9 +210,25 @@ class MavlinkServer:
         self._clock = clock
         self._sysid = system_id
         self._compid = component_id
-        self._conn: Any = mavutil.mavlink_connection(
-            connection, source_system=system_id, source_component=component_id,
-            dialect="ardupilotmega", autoreconnect=True)
+        self._tlog_final: Path | None = None
+        self._tlog: Any = None
+        if tlog_path is not None:
+            final = Path(tlog_path)
+            fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part",
+                                       dir=final.parent if str(final.parent) else ".")
+            self._tlog = os.fdopen(fd, "wb")
+            self._tlog_tmp = Path(tmp)
+            self._tlog_final = final
+        try:
+            self._conn: Any = mavutil.mavlink_connection(
+                connection, source_system=system_id, source_component=component_id,
+                dialect="ardupilotmega", autoreconnect=True)
+        except Exception as exc:  # pymavlink raises socket, serial and value errors here
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog_tmp.unlink(missing_ok=True)
+            raise ConnectionError(f"cannot open MAVLink connection {connection!r}: {exc}") \
+                from exc
         self._mav: Any = self._conn.mav
         if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0":
             self._conn.close()
@@ -231,7 +247,6 @@ class MavlinkServer:
         self._default_interval_s = {m: (1.0 / r if r > 0 else 0.0) for m, r in rates.items()}
         self._interval_s: dict[Msg, float] = dict(self._default_interval_s)
         self._due_s: dict[Msg, float] = {}
-        self._own_params: dict[str, float] = {}
         self._reached_cursor = self._store.reached_count
         self._last_current = self._store.current
         self._peers: dict[Peer, float] = {}
@@ -240,15 +255,6 @@ class MavlinkServer:
         self._n_bad = 0
         self._n_sig_rejected = 0
         self._n_acked = 0
-        self._tlog_final: Path | None = None
-        self._tlog: Any = None
-        if tlog_path is not None:
-            final = Path(tlog_path)
-            fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part",
-                                       dir=final.parent if str(final.parent) else ".")
-            self._tlog = os.fdopen(fd, "wb")
-            self._tlog_tmp = Path(tmp)
-            self._tlog_final = final
         self._closed = False
 
     # -- public --------------------------------------------------------------------------
@@ -593,7 +599,6 @@ class MavlinkServer:
         values: dict[str, float] = {"SYSID_THISMAV": float(self._sysid)}
         if isinstance(self._core, ParameterSink):
             values.update(self._core.parameter_values())
-        values.update(self._own_params)
         return dict(sorted(values.items()))
 
     def _send_param(self, name: str, params: dict[str, float]) -> None:

@@ -354,12 +354,16 @@ def test_signing_accepts_a_peer_with_the_key(tmp_path: Path) -> None:
         r.close()
 
 
-def test_arguments_are_validated_at_once() -> None:
+def test_arguments_are_validated_at_once(tmp_path: Path) -> None:
     core = SimpleCore(HOME)
     with pytest.raises(ValueError, match="signing_key"):
         MavlinkServer(core, "udpin:127.0.0.1:0", clock=time.monotonic, signing_key=b"short")
     with pytest.raises(ValueError, match="system_id"):
         MavlinkServer(core, "udpin:127.0.0.1:0", clock=time.monotonic, system_id=0)
+    with pytest.raises(ConnectionError, match="/nonexistent/ttyFAKE"):
+        MavlinkServer(core, "/nonexistent/ttyFAKE", clock=time.monotonic,
+                      tlog_path=tmp_path / "x.tlog")
+    assert list(tmp_path.iterdir()) == [], "no tlog fragment left behind"
 
 
 def test_signing_rejects_a_replayed_signed_packet(tmp_path: Path) -> None:

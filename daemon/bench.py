@@ -96,8 +96,9 @@ class SitlProcess:
     """The SITL in a child process; stopped by its PID (SIGTERM, then SIGKILL)."""
 
     def __init__(self, *, rate_hz: float = 50.0, duration_s: float = 120.0, items: int = 30,
-                 position_hz: float = 10.0, signing_key_hex: str = "") -> None:
-        self.port = free_udp_port()
+                 position_hz: float = 10.0, signing_key_hex: str = "",
+                 port: int | None = None) -> None:
+        self.port = port if port is not None else free_udp_port()
         repo = Path(__file__).resolve().parents[1]
         cmd = [sys.executable, "-m", "daemon.bench", "sitl", "--port", str(self.port),
                "--rate", str(rate_hz), "--duration", str(duration_s), "--items", str(items),

@@ -59,6 +59,7 @@ from sitl.world import Intruder, LocalFrame, Obstacle, TerrainTruth
 FLYABLE_MODES = frozenset({PlaneMode.AUTO, PlaneMode.GUIDED, PlaneMode.LOITER,
                            PlaneMode.CIRCLE, PlaneMode.RTL})
 MAX_PENDING_CONTACTS = 10_000
+SPIN_S = 0.002  # paced runs sleep until this close to a step's start, then spin
 NO_WIND = Wind()
 DEFAULT_GUIDANCE = GuidanceParams()
 
@@ -470,7 +471,7 @@ class Simulation:
         """Step until `duration_s` more simulated seconds have passed (or a stop condition).
 
         `speedup` None: lockstep (no pacing, no wall clock read for the simulation itself);
-        N > 0: step k starts at wall time start + k·dt/N (sleep, then spin the last ms).
+        N > 0: step k starts at wall time start + k·dt/N (sleep, then spin the last SPIN_S).
         """
         if not duration_s >= 0:
             raise ValueError(f"duration_s must be >= 0, got {duration_s}")
@@ -485,8 +486,8 @@ class Simulation:
             if speedup is not None:
                 due = w0 + k * self.dt_s / speedup
                 now = wall_clock()
-                if due - now > 0.002:
-                    sleep(due - now - 0.001)
+                if due - now > SPIN_S:
+                    sleep(due - now - SPIN_S)
                 while wall_clock() < due:
                     pass
                 lateness = wall_clock() - due

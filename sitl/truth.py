@@ -7,9 +7,10 @@ raster and exact prisms), never the planner's collision code. Per step it update
 - the minimum distance to each hidden obstacle (exact 3-D distance to the prism, minus the
   aircraft's collision radius), checked along the whole step segment: the distance is
   1-Lipschitz, so on a segment with end distances d0, d1 and length L the minimum is at
-  least (d0 + d1 − L)/2: the segment is sampled every `segment_spacing_m` only when that
-  bound could touch, or improve the minimum by more than `tolerance_m` over the ends; an
-  obstacle whose bounding cylinder is farther than the minimum so far is skipped;
+  least (d0 + d1 − L)/2: the segment is searched (branch and bound, down to
+  `segment_spacing_m`) only when that bound could touch, or improve the minimum by more
+  than `tolerance_m`; an obstacle whose bounding cylinder is farther than the minimum so
+  far is skipped;
 - the minimum distance to each intruder, exact for straight relative motion over the step
   (time of closest approach τ = −(r₀·c)/(c·c), source eq. 2.4.4);
 - collision events (entering contact) with time, place and what was hit.
@@ -214,18 +215,47 @@ class TruthMonitor:
                         t_s: float, x: float, y: float, z: float,
                         best: tuple[float, float, float, float, float]
                         ) -> tuple[float, float, float, float, float]:
+        """Branch and bound along the segment with the Lipschitz bound: split an interval
+        only while its bound could beat the best by `tolerance_m` or reveal a contact;
+        intervals shorter than `segment_spacing_m` are not split further."""
         seg = math.dist(prev[1:], (x, y, z))
-        n = max(2, math.ceil(seg / self.segment_spacing_m))
         r = self.own_radius_m
-        for i in range(1, n):
-            f = i / n
-            px = prev[1] + f * (x - prev[1])
-            py = prev[2] + f * (y - prev[2])
-            pz = prev[3] + f * (z - prev[3])
-            d = obs.signed_distance_at(px, py, pz) - r
-            if d < best[0]:
-                best = (d, prev[0] + f * (t_s - prev[0]), px, py, pz)
-        return best
+
+        def at(f: float) -> float:
+            return obs.signed_distance_at(prev[1] + f * (x - prev[1]), prev[2] + f * (y - prev[2]),
+                                          prev[3] + f * (z - prev[3])) - r
+
+        d0 = self._prev_obs_d_exact(obs, prev)
+        stack = [(0.0, d0, 1.0, best[0])]
+        best_d, best_f = best[0], 1.0
+        if d0 < best_d:
+            best_d, best_f = d0, 0.0
+        tol = self.tolerance_m
+        for _ in range(256):  # bounded: each split halves an interval
+            if not stack:
+                break
+            fa, da, fb, db = stack.pop()
+            length = (fb - fa) * seg
+            bound = 0.5 * (da + db - length)
+            improve = bound < best_d - tol
+            touch = bound <= 0.0 < best_d
+            if not (improve or touch) or length <= self.segment_spacing_m:
+                continue
+            fm = 0.5 * (fa + fb)
+            dm = at(fm)
+            if dm < best_d:
+                best_d, best_f = dm, fm
+            stack.append((fa, da, fm, dm))
+            stack.append((fm, dm, fb, db))
+        if best_f == 1.0 or best_d >= best[0]:
+            return best
+        f = best_f
+        return (best_d, prev[0] + f * (t_s - prev[0]), prev[1] + f * (x - prev[1]),
+                prev[2] + f * (y - prev[2]), prev[3] + f * (z - prev[3]))
+
+    def _prev_obs_d_exact(self, obs: Obstacle, prev: tuple[float, float, float, float]
+                          ) -> float:
+        return obs.signed_distance_at(prev[1], prev[2], prev[3]) - self.own_radius_m
 
     def _contact(self, new: list[CollisionEvent], kind: ObjectKind, idx: int, name: str,
                  touching: bool, t_s: float, x: float, y: float, alt: float, d: float) -> None:

@@ -218,18 +218,37 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+_JITTER_CLIENT = r"""
+import json, os, sys, time
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+port, seconds = int(sys.argv[1]), float(sys.argv[2])
+c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250,
+                               source_component=190, dialect="ardupilotmega")
+arrivals, asked, start = [], 0.0, time.perf_counter()
+while time.perf_counter() - start < seconds:
+    now = time.perf_counter()
+    if now - asked > 0.5 and len(arrivals) < 5:
+        asked = now
+        c.mav.heartbeat_send(6, 8, 0, 0, 4)
+        c.mav.command_long_send(1, 1, 511, 0, 33, 20000, 0, 0, 0, 0, 0)
+    m = c.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.05)
+    if m is not None:
+        arrivals.append(time.perf_counter())
+print(json.dumps(arrivals))
+"""
+
+
 def _jitter(sc: Any, seconds: float) -> dict[str, Any]:
-    """Real-time run with a pymavlink client asking GLOBAL_POSITION_INT at 50 Hz."""
-    import threading
-    import time
+    """Real-time run; a pymavlink client in its OWN process (so it does not compete for
+    this interpreter's GIL) asks GLOBAL_POSITION_INT at 50 Hz and timestamps arrivals."""
+    import subprocess
 
     import numpy as np
 
     from sitl.scenario import build_simulation
 
     try:
-        from pymavlink import mavutil
-
         from sitl.mavlink_server import MavlinkServer
     except ImportError as exc:
         return {"error": f"MAVLink server unavailable: {exc}"}
@@ -240,33 +259,25 @@ def _jitter(sc: Any, seconds: float) -> dict[str, Any]:
         server.close()
         return {"error": "server has no local address"}
     sim.attach_server(server)
-    client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{addr[1]}", source_system=250,
-                                        source_component=190, dialect="ardupilotmega")
-    arrivals: list[float] = []
-    stop = threading.Event()
-
-    def receive() -> None:
-        asked = 0.0
-        while not stop.is_set():
-            now = time.perf_counter()
-            if not arrivals and now - asked > 0.5:
-                asked = now
-                client.mav.heartbeat_send(6, 8, 0, 0, 4)
-                client.mav.command_long_send(1, 1, 511, 0, 33, 20_000, 0, 0, 0, 0, 0)
-            msg = client.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.1)
-            if msg is not None:
-                arrivals.append(time.perf_counter())
-
-    th = threading.Thread(target=receive, name="bench-jitter-client", daemon=True)
-    th.start()
+    proc = subprocess.Popen([sys.executable, "-c", _JITTER_CLIENT, str(addr[1]), str(seconds)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        stats = sim.run(seconds + 1.0, speedup=1.0)
+        stats = sim.run(seconds + 1.5, speedup=1.0)
+        out, err = proc.communicate(timeout=30.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        return {"error": "jitter client did not finish"}
     finally:
-        stop.set()
-        th.join(timeout=2.0)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5.0)
         server.close()
-        client.close()
-    t = np.asarray(arrivals[10:])  # skip the first ones (interval negotiation)
+    try:
+        arrivals = json.loads(out)
+    except json.JSONDecodeError:
+        return {"error": f"jitter client failed: {err.strip().splitlines()[-1:]}"}
+    t = np.asarray(arrivals[25:])  # skip the first half second (interval negotiation)
     if len(t) < 20:
         return {"error": f"only {len(arrivals)} messages arrived", "late_steps": stats.late_steps}
     dt = np.diff(t) * 1000.0

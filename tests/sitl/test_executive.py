@@ -152,7 +152,7 @@ def test_paced_run_follows_the_schedule_with_an_injected_clock(example: Path) ->
     stats = sim.run(1.0, speedup=4.0, wall_clock=clock, sleep=sleep)
     assert stats.steps == 50
     assert stats.wall_time_s == pytest.approx(0.25, abs=0.01)  # 1 s simulated at 4x
-    assert len(sleeps) == 50 and all(0.0 < s < 0.005 for s in sleeps)
+    assert len(sleeps) == 50 and all(0.0 < s < 0.004 for s in sleeps)
     assert stats.late_steps == 0
 
 

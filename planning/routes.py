@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import enum
 import heapq
+import itertools
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -416,6 +417,42 @@ class RouteGraph:
             else:
                 break
         return tuple(self._route(n, e) for n, e, _ in found)
+
+    # ------------------------------------------------------------------ Router protocol
+    def transition_index(self, a: int, b: int) -> Transition | None:
+        """The portal or link joining global cells `a` and `b` (either order), or None."""
+        if not hasattr(self, "_pairs"):
+            pairs: dict[tuple[int, int], Transition] = {}
+            for i, (u, v) in enumerate(self.map.portal_cells.tolist()):
+                pairs[(min(u, v), max(u, v))] = Transition(TransitionKind.PORTAL, i)
+            for i, (u, v) in enumerate(self.map.link_cells.tolist()):
+                pairs.setdefault((min(u, v), max(u, v)), Transition(TransitionKind.LINK, i))
+            self._pairs = pairs
+        return self._pairs.get((min(a, b), max(a, b)))
+
+    def alternatives(self, from_cell: int, to_cell: int, k: int,
+                     excluded: Iterable[tuple[int, int]] = ()) -> list[tuple[int, ...]]:
+        """`planning.ddrrt.routing.Router`: up to `k` cell sequences, shortest first, using
+        none of the `excluded` cell-pair transitions (either direction)."""
+        ports, links = [], []
+        for a, b in excluded:
+            t = self.transition_index(int(a), int(b))
+            if t is not None:
+                (ports if t.kind is TransitionKind.PORTAL else links).append(t.index)
+        return [r.cells for r in self.k_shortest(from_cell, to_cell, k,
+                                                 exclude_portals=ports, exclude_links=links)]
+
+    def waypoints(self, route: Sequence[int]) -> np.ndarray:
+        """`Router`: (N, 2) centroid → pinch point → centroid of a same-layer cell route."""
+        c = self.map.cell_centroid
+        pts = [c[route[0]]]
+        for a, b in itertools.pairwise(route):
+            t = self.transition_index(int(a), int(b))
+            if t is None or t.kind is not TransitionKind.PORTAL:
+                raise ValueError(f"cells {a} and {b} share no portal")
+            x, ylo, yhi = self.map.portal_seg[t.index]
+            pts += [np.array([x, 0.5 * (ylo + yhi)]), c[b]]
+        return np.asarray(pts, float)
 
     # ------------------------------------------------------------------ DFS listing
     def all_simple_paths(self, src_cell: int, dst_cell: int, *, max_paths: int = 1000,

@@ -3,6 +3,7 @@ listing, and inter-layer routes through the climb-cone test."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import networkx as nx
@@ -190,3 +191,24 @@ def test_layer_change_routes_over_a_wall_when_the_cone_allows() -> None:
     shallow = RouteGraph(sta, cone=ClimbCone(25.0, math.radians(10)), world=world)
     assert shallow.k_shortest(a, b, 3) == ()
     assert all(not c.feasible for c in shallow.climb_checks.values())
+
+
+def test_route_graph_serves_the_ddrrt_router_protocol() -> None:
+    """Same answers as the DDRRT's own networkx-based router (an independent implementation)."""
+    from planning.ddrrt.routing import MapRouter
+
+    sta = grid_sta_map([(0.0, 100.0, random_blocked_grid(20, 15, 0.25, 11))], 50.0)
+    ours, theirs = RouteGraph(sta), MapRouter(sta)
+    comp = sorted(max(nx.connected_components(nx_graph(sta)), key=len))
+    a, b = comp[0], comp[-1]
+    first = ours.alternatives(a, b, 1)[0]
+    excluded = [(first[3], first[2])]  # reversed order: either direction counts
+    for exc in ([], excluded):
+        got = ours.alternatives(a, b, 4, exc)
+        ref = theirs.alternatives(a, b, 4, exc)
+        g = nx_graph(sta)
+        assert [nx.path_weight(g, list(r), "weight") for r in got] == pytest.approx(
+            [nx.path_weight(g, list(r), "weight") for r in ref])
+    assert all((first[2], first[3]) not in itertools.pairwise(r)
+               for r in ours.alternatives(a, b, 4, excluded))
+    assert np.allclose(ours.waypoints(first), theirs.waypoints(first))

@@ -571,7 +571,8 @@ def _plan_leg(j: int, current: tuple[float, float, float], goal: tuple[float, fl
             if prefix:
                 why = f"{prefix}; Dubins word {path.word.name}, leg not followed"
             elif rank == 0 and follows:
-                why = "along the leg, then the corner arc (eq. 4.2.5)"
+                why = ("along the leg, then the corner arc (eq. 4.2.5)"
+                       if expected_m > gap + 1e-9 else "along the leg")
             elif rank == 0:
                 why = (f"shortest Dubins word {path.word.name}, leg not followed"
                        f"{'' if on_plan else ' (rejoins the plan)'}")

@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 
 from sitl.core import MissionItem
 from sitl.mission_store import Store
@@ -215,7 +216,7 @@ class ProtocolStatistics:
     items_written: int = 0
     requests_resent: int = 0
     items_sent: int = 0
-    acks_sent: dict[int, int] = field(default_factory=dict)
+    acks_sent: Mapping[int, int] = field(default_factory=lambda: MappingProxyType({}))
 
 
 def validate_item(item: MissionItem, store: Store, request_last: int) -> MissionResult:
@@ -282,7 +283,7 @@ class MissionProtocol:
         return self._store
 
     def statistics(self) -> ProtocolStatistics:
-        return replace(self._stats, acks_sent=dict(self._acks))
+        return replace(self._stats, acks_sent=MappingProxyType(dict(self._acks)))
 
     # -- entry points ---------------------------------------------------------------------
     def handle(self, event: Event, sender: Peer) -> None:

@@ -243,6 +243,14 @@ def test_reposition_needs_the_change_mode_flag_outside_guided(rig: Rig) -> None:
     t_east, t_north = rig.core.enu_from_geodetic(lat, lon)
     assert math.hypot(east - t_east, north - t_north) < 3 * 80.0, "circling the new point"
     assert snap.alt_amsl_m == pytest.approx(HOME.alt_amsl_m + 150.0, abs=1.0)
+    # COMMAND_LONG carries degrees and, as ArduPilot converts it, a relative altitude
+    ack = rig.command(192, -1.0, 1.0, 0.0, math.nan, HOME.lat_deg, HOME.lon_deg, 80.0)
+    assert ack.result == 0
+    rig.pump(virtual_s=60.0, dt_s=0.1)
+    assert rig.core.snapshot().alt_amsl_m == pytest.approx(HOME.alt_amsl_m + 80.0, abs=1.0)
+    east, north = rig.core.enu_from_geodetic(rig.core.snapshot().lat_deg,
+                                             rig.core.snapshot().lon_deg)
+    assert math.hypot(east, north) < 3 * 80.0
 
 
 def test_param_protocol_lists_reads_and_sets(rig: Rig) -> None:

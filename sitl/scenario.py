@@ -250,13 +250,19 @@ def scenario_from_dict(data: dict[str, Any], source: str, base: Path) -> Scenari
         except InputFileError as exc:
             raise af.error("name", str(exc)) from None
 
+    mission_items, mission_file, mission_home = _mission(data.get("mission"), source, rel)
+
     home = _Table(data.get("home"), "home", source, ("lat_deg", "lon_deg", "alt_amsl_m"))
-    if dem_file is None and not home.has("lat_deg") and not home.has("lon_deg"):
+    home_alt = home.num("alt_amsl_m", None, -500.0, 9000.0)
+    if not home.has("lat_deg") and not home.has("lon_deg") and mission_home is not None:
+        home_lat, home_lon = mission_home[0], mission_home[1]  # the mission file's home
+        if home_alt is None and mission_home[2] is not None:
+            home_alt = mission_home[2]
+    elif dem_file is None and not home.has("lat_deg") and not home.has("lon_deg"):
         home_lat, home_lon = 36.59, -84.246  # the middle of the embedded Jacksboro DEM
     else:
         home_lat = home.num("lat_deg", None, -89.0, 89.0, required=True)
         home_lon = home.num("lon_deg", None, -180.0, 180.0, required=True)
-    home_alt = home.num("alt_amsl_m", None, -500.0, 9000.0)
 
     start = _Table(data.get("start"), "start", source,
                    ("east_m", "north_m", "alt_rel_home_m", "alt_amsl_m", "heading_deg",
@@ -266,8 +272,6 @@ def scenario_from_dict(data: dict[str, Any], source: str, base: Path) -> Scenari
     start_mode = start.text("mode", "AUTO", ("AUTO", "GUIDED", "LOITER", "CIRCLE", "RTL"))
     airspeed = start.num("airspeed_mps", None, airframe.airspeed_min_mps,
                          airframe.airspeed_max_mps)
-
-    mission_items, mission_file = _mission(data.get("mission"), source, rel)
 
     g = _Table(data.get("guidance"), "guidance", source,
                ("wp_radius_m", "loiter_radius_m", "l1_period_s", "l1_damping", "rtl_alt_rel_m",
@@ -360,14 +364,17 @@ def scenario_from_dict(data: dict[str, Any], source: str, base: Path) -> Scenari
     )
 
 
-def _mission(raw: object, source: str, rel: Any) -> tuple[tuple[MissionItem, ...], Path | None]:
+def _mission(raw: object, source: str, rel: Any
+             ) -> tuple[tuple[MissionItem, ...], Path | None,
+                        tuple[float, float, float | None] | None]:
     m = _Table(raw, "mission", source, ("file", "alt_frame", "waypoints", "items"))
     file = m.text("file")
     if file and (m.has("waypoints") or m.has("items")):
         raise m.error("file", "give a mission file or inline waypoints/items, not both")
     if file:
         path = rel(file)
-        return read_mission_file(path), path
+        items, home = read_mission_file(path)
+        return items, path, home
     frame = ALT_FRAMES[m.text("alt_frame", "relative", tuple(ALT_FRAMES)) or "relative"]
     items: list[MissionItem] = []
     for lat, lon, alt in m.points("waypoints", 3, latlon_first=True):
@@ -389,7 +396,7 @@ def _mission(raw: object, source: str, rel: Any) -> tuple[tuple[MissionItem, ...
         params = tuple(t.num(f"param{i}", 0.0) or 0.0 for i in range(1, 5))
         items.append(_item(len(items) + 1, 2 if cmd == 178 else f, cmd, params,  # type: ignore[arg-type]
                            lat or 0.0, lon or 0.0, alt or 0.0))
-    return tuple(items), None
+    return tuple(items), None, None
 
 
 def _item(seq: int, frame: int, command: int, params: tuple[float, float, float, float],
@@ -398,28 +405,38 @@ def _item(seq: int, frame: int, command: int, params: tuple[float, float, float,
                        float(alt))
 
 
-def read_mission_file(path: Path) -> tuple[MissionItem, ...]:
-    """A `.plan` / `.waypoints` file through `planning.missions.read_mission` (home dropped)."""
+def read_mission_file(path: Path
+                      ) -> tuple[tuple[MissionItem, ...], tuple[float, float, float | None] | None]:
+    """Items 1… and home (lat, lon, alt AMSL or None) of a `.plan` / `.waypoints` file,
+    through `planning.missions.read_mission`; unset (NaN) params become 0 as on ArduPilot."""
     if not path.is_file():
         raise InputFileError(f"{path}: no such mission file")
     try:
-        from planning.missions import read_mission  # type: ignore[import-not-found]
+        from planning.missions import read_mission
     except ImportError:
         raise InputFileError(f"{path}: reading mission files needs planning.missions, which "
                              f"is not available; give inline [mission] waypoints") from None
     mission = read_mission(path)
+
+    def num(v: object) -> float:
+        f = float(v)  # type: ignore[arg-type]
+        return f if math.isfinite(f) else 0.0
+
     out: list[MissionItem] = []
-    for it in getattr(mission, "items", ()):
-        if int(getattr(it, "seq", 1)) == 0:
-            continue  # item 0 is home on ArduPilot; the SITL's home comes from [home]
-        params = tuple(float(getattr(it, f"param{i}", 0.0) or 0.0) for i in range(1, 5))
+    for it in mission.items:
+        if int(it.seq) == 0:
+            continue  # item 0 is home on ArduPilot
         out.append(MissionItem(
             seq=len(out) + 1, frame=int(it.frame), command=int(it.command), current=0,
-            autocontinue=int(getattr(it, "autocontinue", 1)), param1=params[0],
-            param2=params[1], param3=params[2], param4=params[3],
-            x=round(float(it.lat_deg) * 1e7), y=round(float(it.lon_deg) * 1e7),
-            z=float(it.alt_m)))
-    return tuple(out)
+            autocontinue=int(bool(it.autocontinue)), param1=num(it.param1),
+            param2=num(it.param2), param3=num(it.param3), param4=num(it.param4),
+            x=round(num(it.lat_deg) * 1e7), y=round(num(it.lon_deg) * 1e7), z=num(it.alt_m)))
+    home = None
+    h = mission.home
+    if h is not None and (h.lat_deg or h.lon_deg):
+        alt = h.alt_m if h.frame in (0, 5) and math.isfinite(h.alt_m) else None
+        home = (float(h.lat_deg), float(h.lon_deg), alt)
+    return tuple(out), home
 
 
 def _obstacles(raw: object, source: str) -> tuple[ObstacleSpec, ...]:

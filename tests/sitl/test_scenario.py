@@ -159,6 +159,33 @@ def test_mission_files_come_through_planning_missions(tmp_path: Path) -> None:
     assert [i.seq for i in sc.mission_items] == [1, 2]
     assert sc.mission_items[1].y == round(-84.236 * 1e7)
     assert sc.mission_items[0].frame == 3 and sc.mission_items[0].z == 300.0
+    # No [home]: the file's home (item 0) is the SITL's home.
+    assert (sc.home_lat_deg, sc.home_lon_deg, sc.home_alt_amsl_m) == (36.59, -84.246, 551.4)
+
+
+def test_a_plan_file_flies_with_no_companion(tmp_path: Path) -> None:
+    missions = pytest.importorskip("planning.missions")
+    from sitl.world import LocalFrame
+
+    frame = LocalFrame(36.59, -84.246)
+    pts = [(0.0, 1500.0), (1500.0, 1500.0), (1500.0, 0.0)]
+    items = []
+    for k, (e, n) in enumerate(pts, 1):
+        lat, lon = frame.to_latlon(e, n)
+        items.append(missions.MissionItem(seq=k, frame=3, command=16, lat_deg=float(lat),
+                                          lon_deg=float(lon), alt_m=550.0))
+    home = missions.MissionItem(seq=0, frame=0, command=16, lat_deg=36.59, lon_deg=-84.246,
+                                alt_m=551.4)
+    missions.write_mission(tmp_path / "box.plan", missions.Mission(home=home,
+                                                                   items=tuple(items)))
+    path = write(tmp_path, "duration_s = 200.0\n[start]\nalt_rel_home_m = 550.0\n"
+                           "[mission]\nfile = 'box.plan'\n")
+    sc = load_scenario(path)
+    sim = build_simulation(sc)
+    sim.run(sc.duration_s)
+    reached = [e.data["seq"] for e in sim.events if e.kind == "reached"]
+    assert reached == [1, 2, 3]
+    assert sim.mode is PlaneMode.RTL and not sim.verdict().collided
 
 
 def test_cli_print_example_and_one_line_errors(tmp_path: Path) -> None:

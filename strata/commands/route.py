@@ -60,6 +60,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="max flight-path angle for a layer change (climb cone), degrees")
     p.add_argument("--no-layer-change", action="store_true",
                    help="stay on the layer of --alt even if it has no route")
+    p.add_argument("--plot", default=None, metavar="OUT.png",
+                   help="also draw the layer with the routes (raw waypoints white, "
+                        "simplified black; the mission's trajectory in magenta)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -163,8 +166,59 @@ def _option_dict(sta: Any, opt: Any) -> dict[str, Any]:
     }
 
 
+def _check_plot_path(args: argparse.Namespace) -> None:
+    if args.plot is not None and Path(args.plot).suffix.lower() != ".png":
+        raise UserError(f"{args.plot}: the plot must be a .png file")
+
+
+def _plot(path: Path, sta: Any, layer: int, options: list[Any], traj: Any = None) -> None:
+    """Figures 24/29 style: the layer, each route's raw and simplified waypoints, and the
+    trajectory; written atomically."""
+    import os
+    import tempfile
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sta_maps.plot import draw_layer
+
+    fig, ax = plt.subplots(figsize=(10, 10 * (sta.domain[3] - sta.domain[1])
+                                    / max(sta.domain[2] - sta.domain[0], 1.0)))
+    try:
+        draw_layer(ax, sta, layer, numbers=False, graph=False)
+        for opt in reversed(options):
+            raw, wp = opt.raw.xyz, opt.waypoints.xyz
+            ax.plot(raw[:, 0], raw[:, 1], color="white", lw=2.5, alpha=0.8)
+            ax.plot(wp[:, 0], wp[:, 1], color="black", lw=1.2, marker=".", ms=4,
+                    label=f"#{opt.rank} {opt.metrics.length_m / 1000:.2f} km")
+        if traj is not None:
+            s = traj.sample(10.0)
+            ax.plot(s[:, 0], s[:, 1], color="magenta", lw=1.5, label="trajectory")
+        first = options[0].waypoints.xyz
+        ax.plot(*first[0, :2], "go", ms=8)
+        ax.plot(*first[-1, :2], "r*", ms=12)
+        ax.legend(loc="best", fontsize=8)
+        ax.set_title(f"layer {layer}: {len(options)} route(s)")
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png",
+                                   dir=path.parent if str(path.parent) else ".")
+        os.close(fd)
+        try:
+            fig.savefig(tmp, dpi=110, bbox_inches="tight")
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    finally:
+        plt.close(fig)
+
+
 def _route(args: argparse.Namespace) -> int:
+    _check_plot_path(args)
     sta, _world, options, ctx = _plan_routes(args)
+    if args.plot is not None:
+        _plot(Path(args.plot), sta, ctx["layer"], options)
     out = [_option_dict(sta, o) for o in options]
     if args.json:
         print(json.dumps({"map": str(args.map), "alt_amsl_m": args.alt, "layer": ctx["layer"],
@@ -200,6 +254,7 @@ def _mission(args: argparse.Namespace) -> int:
     traj_out = Path(args.trajectory) if args.trajectory else None
     if traj_out is not None and traj_out.suffix.lower() not in (".geojson", ".json", ".csv"):
         raise UserError(f"{traj_out}: the trajectory file must end in .geojson or .csv")
+    _check_plot_path(args)
     sta, world, options, ctx = _plan_routes(args)
     bank = math.radians(args.max_bank)
     chosen = traj = None
@@ -234,6 +289,8 @@ def _mission(args: argparse.Namespace) -> int:
         samples = traj.sample_poses(args.spacing)
         n_samples = int(samples.shape[0])
         _write_trajectory(traj_out, sta, samples, traj)
+    if args.plot is not None:
+        _plot(Path(args.plot), sta, ctx["layer"], [chosen], traj)
     summary = {
         "mission": str(out), "items": len(mission.items), "route_rank": chosen.rank,
         "length_m": round(traj.length_m, 3), "turn_radius_m": round(traj.radius_m, 3),

@@ -210,3 +210,16 @@ def test_real_dem_mission_keeps_r_from_blocked_posts(tmp_path: Path,
     assert d.min() >= radius, f"closest blocked post {d.min():.1f} m < r"
     assert np.all((coords[:, 2] >= lo) & (coords[:, 2] <= hi))
     assert math.isfinite(d.min())
+
+
+def test_plot_overlays_are_written(two_hills: Path, tmp_path: Path,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "r.png"
+    code, _, err = _run(capsys, "mission", str(two_hills), "--from", _ll(-2500, 0), "--to",
+                        _ll(2500, 0), "--alt", "1150", "--airspeed", "22", "--max-bank", "35",
+                        "-o", str(tmp_path / "m.plan"), "--plot", str(png))
+    assert code == 0, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code, _, err = _run(capsys, "route", str(two_hills), "--from", _ll(-2500, 0), "--to",
+                        _ll(2500, 0), "--alt", "1150", "--plot", str(tmp_path / "r.jpg"))
+    assert code == 2 and "must be a .png" in err

@@ -539,6 +539,28 @@ def test_a_lossy_link_still_gives_a_consistent_mission(seed: int) -> None:
     assert link.up.stats.duplicated + link.down.stats.duplicated > 0
 
 
+@pytest.mark.parametrize("seed", range(20))
+def test_a_very_lossy_link_may_fail_a_transfer_but_never_reports_a_wrong_mission(
+        seed: int) -> None:
+    clock, _link, end, client, store = _pair(seed, drop_p=0.3, duplicate_p=0.2, reorder_p=0.3)
+    items = mission(12)
+    client.upload(items)
+    run_until(client, end, clock, max_s=300.0, settle_s=10.0)
+    if client.state is ClientState.DONE:
+        assert all(same_content(s, u) for s, u in zip(store.items[1:], items[1:], strict=True))
+    assert [it.seq for it in store.items] == list(range(store.count))
+    clock.t_s += 1.0
+    end.step()  # deliver whatever is still in flight to the autopilot
+    clock.t_s += 8.1
+    end.step()
+    assert not end.protocol.receiving, "an abandoned upload is always closed by the timeout"
+    client.download()
+    run_until(client, end, clock, max_s=300.0)
+    if client.state is ClientState.DONE:
+        assert [client.downloaded[i] for i in range(store.count)] == [
+            replace(s, current=int(s.seq == store.current), autocontinue=1) for s in store.items]
+
+
 def test_a_stale_duplicate_count_of_a_shorter_mission_truncates_the_stored_one() -> None:
     # The hazard of a non-atomic upload: a delayed MISSION_COUNT from an earlier, shorter
     # upload arriving after the new one completed truncates the mission on ArduPilot.

@@ -16,8 +16,9 @@ Semantics of ``points_free`` / ``segments_free`` (a safety sphere of radius ``ra
   ``wall_margin_m`` is not free. `from_map` infers the margin: the map's inflation radius
   when the cells stay that far from the rectangle (the DEM builder's wall), else 0.
 - **Sensed obstacles** (`add_obstacle`, `add_box`): a polygon with a z-range, inflated on
-  add by ``radius_m`` horizontally (shapely buffer) and vertically (z-range widened by r):
-  a prism around the exact Minkowski sum, so the test is conservative at the prism's rims.
+  add by ``radius_m`` horizontally (`conservative_buffer`: round joins whose polygon
+  circumscribes the circle) and vertically (z-range widened by r): a prism containing the
+  exact Minkowski sum, so the test is conservative at the prism's rims.
 - **Segments.** A straight segment is free iff every piece of it, cut at the layer bounds, is
   free in its layer (its planar projection touches no inflated obstacle), its whole altitude
   range lies in mapped airspace, both ends are inside the wall, and no sensed prism is
@@ -52,6 +53,17 @@ __all__ = [
 ]
 
 _INFLATION_KEYS = ("safety_radius_m", "radius_m", "inflation_m", "inflate_m")
+_QUAD_SEGS = 16
+
+
+def conservative_buffer(geom: shapely.Geometry, distance_m: float) -> shapely.Geometry:
+    """Buffer by `distance_m` with round joins whose polygonal arcs *circumscribe* the true
+    circle (shapely's chords lie inside it by up to r·(1 − cos(π/4n))), so the result always
+    contains the exact Minkowski sum with the disc."""
+    if distance_m <= 0:
+        return geom
+    return shapely.buffer(geom, distance_m / np.cos(np.pi / (4 * _QUAD_SEGS)),
+                          quad_segs=_QUAD_SEGS)
 
 
 @dataclass(frozen=True)
@@ -135,7 +147,7 @@ class CollisionWorld:
         extra = max(0.0, self.radius_m - self.inflation_m)
         self._layers = tuple(
             LayerSpec(s.z_lo_m, s.z_hi_m,
-                      shapely.buffer(s.obstacles, extra) if extra > 0 else s.obstacles)
+                      conservative_buffer(s.obstacles, extra) if extra > 0 else s.obstacles)
             for s in layers)
         self._z_lo = np.array([s.z_lo_m for s in self._layers], float)
         self._z_hi = np.array([s.z_hi_m for s in self._layers], float)
@@ -254,7 +266,7 @@ class CollisionWorld:
         if oid in self._sensed:
             raise ValueError(f"obstacle id {oid!r} already exists")
         r = self.radius_m
-        footprint = shapely.buffer(polygon, r) if r > 0 else polygon
+        footprint = conservative_buffer(polygon, r)
         self._sensed[oid] = SensedObstacle(oid, footprint, float(z_lo_m) - r, float(z_hi_m) + r)
         self._sensed_backend[oid] = PreparedShapelyBackend(footprint)
         return oid

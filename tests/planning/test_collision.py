@@ -286,3 +286,31 @@ def test_world_from_a_built_map_infers_the_wall() -> None:
     assert w.points_free(pts).tolist() == [False, True, False, False]
     c = np.column_stack([sta.cell_centroid, np.full(sta.n_cells, 150.0)])
     assert w.points_free(c).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_sensed_boxes_match_the_distance_to_the_raw_box(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    w = CollisionWorld.from_layers(DOMAIN, [(0.0, 1000.0, shapely.Polygon())], R)
+    x0, y0 = rng.uniform([100, 100], [800, 400])
+    wx, wy = rng.uniform(10, 150, 2)
+    z0, z1 = sorted(rng.uniform(100, 900, 2))
+    box = shapely.box(x0, y0, x0 + wx, y0 + wy)
+    w.add_box(x0, y0, x0 + wx, y0 + wy, z0, z1)
+    p = np.column_stack([rng.uniform(0, 1000, 3000), rng.uniform(0, 600, 3000),
+                         rng.uniform(0, 1000, 3000)])
+    d = shapely.distance(box, shapely.points(p[:, :2]))
+    in_z = (p[:, 2] >= z0 - R) & (p[:, 2] <= z1 + R)
+    want = ~(in_z & (d <= R))
+    clear = (np.abs(d - R) > 0.01 * R) & (np.abs(p[:, 2] - (z0 - R)) > 1e-6) \
+        & (np.abs(p[:, 2] - (z1 + R)) > 1e-6)
+    got = w.points_free(p)
+    assert np.array_equal(got[clear], want[clear])
+    # Safety is one-sided and exact: a point within r of the raw box is never free.
+    assert not np.any(got & in_z & (d <= R))
+    # … including points exactly r from a corner, where a chord-based buffer would miss.
+    ang = np.linspace(np.pi, 1.5 * np.pi, 181)
+    ring = np.column_stack([x0 + R * np.cos(ang), y0 + R * np.sin(ang),
+                            np.full(ang.size, 0.5 * (z0 + z1))])
+    assert not w.points_free(ring).any()

@@ -21,6 +21,7 @@ from planning.routes import (
     TransitionKind,
     climb_cone_check,
     locate_cells,
+    points_in_cells,
 )
 from sta_maps.model import StaMap
 
@@ -212,3 +213,23 @@ def test_route_graph_serves_the_ddrrt_router_protocol() -> None:
     assert all((first[2], first[3]) not in itertools.pairwise(r)
                for r in ours.alternatives(a, b, 4, excluded))
     assert np.allclose(ours.waypoints(first), theirs.waypoints(first))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(-400, 400), st.floats(-250, 250), st.floats(-300, 300),
+       st.floats(math.radians(2), math.radians(40)))
+def test_climb_cone_ends_on_its_base_inside_the_cell(x: float, y: float, dz: float,
+                                                     gamma: float) -> None:
+    cone = ClimbCone(20.0, gamma, n_headings=36)
+    cell = np.array([-500.0, 500.0, -300.0, 300.0, -200.0, 200.0])  # a trapezoid
+    chk = climb_cone_check(cone, (x, y, 1000.0), 1000.0 + dz, cell)
+    assert chk.run_m == pytest.approx(abs(dz) / math.tan(gamma))
+    assert 0 <= chk.n_flyable_headings <= 36
+    if chk.whole_base_inside:
+        assert chk.feasible and chk.n_flyable_headings == 36
+    if chk.feasible:
+        end = np.array(chk.end_xy_m)
+        assert np.hypot(*(end - [x, y])) == pytest.approx(chk.run_m, abs=1e-6)
+        assert points_in_cells(cell[None, :], end[None, :])[0, 0]
+    else:
+        assert chk.n_flyable_headings == 0 and math.isnan(chk.heading_rad)

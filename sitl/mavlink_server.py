@@ -177,6 +177,11 @@ def _deg_e7(value_deg: float) -> int:
     return round(value_deg * 1e7)
 
 
+def _as_int(value: float) -> int | None:
+    """A command parameter as an int, or None when it is NaN or infinite."""
+    return int(value) if math.isfinite(value) else None
+
+
 def _float_or_nan(value: float) -> float:
     return float(value) if value is not None else math.nan
 
@@ -497,19 +502,22 @@ class MavlinkServer:
                                                cmd.sender.system_id, cmd.sender.component_id))
 
     def _run_command(self, cmd: Command) -> CmdResult:
-        p1, p2, _p3, _p4 = cmd.params
         c = cmd.command
+        p1, p2 = cmd.params[0], cmd.params[1]
+        i1, i2 = _as_int(p1), _as_int(p2)  # None for NaN/inf: such a command is DENIED
         if c == Cmd.DO_SET_MODE:
-            if not int(p1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if i1 is None or i2 is None:
+                return CmdResult.DENIED
+            if not i1 & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return CmdResult.UNSUPPORTED
-            return CmdResult.ACCEPTED if self._set_mode(int(p2)) else CmdResult.FAILED
+            return CmdResult.ACCEPTED if self._set_mode(i2) else CmdResult.FAILED
         if c == Cmd.DO_SET_MISSION_CURRENT:
-            if not math.isfinite(p1) or not self._store.set_current(int(p1)):
+            if i1 is None or not self._store.set_current(i1):
                 return CmdResult.FAILED
             self._report_mission_progress()
             return CmdResult.ACCEPTED
         if c == Cmd.MISSION_START:
-            if math.isfinite(p1) and int(p1) > 0 and not self._store.set_current(int(p1)):
+            if i1 is not None and i1 > 0 and not self._store.set_current(i1):
                 return CmdResult.FAILED
             return CmdResult.ACCEPTED if self._set_mode(PlaneMode.AUTO) else CmdResult.FAILED
         if c == Cmd.NAV_RETURN_TO_LAUNCH:
@@ -522,14 +530,17 @@ class MavlinkServer:
             if p1 not in (0.0, 1.0):
                 return CmdResult.DENIED
             return CmdResult.ACCEPTED if self._core.set_armed(p1 == 1.0) else CmdResult.FAILED
-        if c in (Cmd.REQUEST_MESSAGE, Cmd.REQUEST_AUTOPILOT_CAPABILITIES):
-            wanted = int(p1) if c == Cmd.REQUEST_MESSAGE else int(Msg.AUTOPILOT_VERSION)
-            return self._send_requested(wanted)
+        if c == Cmd.REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._send_requested(int(Msg.AUTOPILOT_VERSION))
+        if c == Cmd.REQUEST_MESSAGE:
+            return CmdResult.DENIED if i1 is None else self._send_requested(i1)
         if c == Cmd.SET_MESSAGE_INTERVAL:
-            return self._set_interval(int(p1), p2)
+            return CmdResult.DENIED if i1 is None else self._set_interval(i1, p2)
         if c == Cmd.GET_MESSAGE_INTERVAL:
+            if i1 is None:
+                return CmdResult.DENIED
             try:
-                msg_id = Msg(int(p1))
+                msg_id = Msg(i1)
             except ValueError:
                 return CmdResult.UNSUPPORTED
             interval = self._interval_s.get(msg_id, 0.0)
@@ -546,7 +557,7 @@ class MavlinkServer:
         return self._core.set_mode(mode)
 
     def _reposition(self, cmd: Command) -> CmdResult:
-        flags = int(cmd.params[1]) if math.isfinite(cmd.params[1]) else 0
+        flags = _as_int(cmd.params[1]) or 0
         if not flags & MAV_DO_REPOSITION_FLAGS_CHANGE_MODE and self._core.mode is not \
                 PlaneMode.GUIDED:
             return CmdResult.FAILED  # ArduPlane needs the change-mode flag or GUIDED already

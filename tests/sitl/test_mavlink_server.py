@@ -452,3 +452,24 @@ def test_server_listens_on_tcp_too() -> None:
     finally:
         gcs.close()
         server.close()
+
+
+def test_absurd_command_parameters_are_answered_not_crashed_on(rig: Rig) -> None:
+    import random
+
+    rng = random.Random(11)
+    values = [math.nan, math.inf, -math.inf, 0.0, 1.0, -1.0, 1e30, 255.0, 65535.0, 0.5]
+    commands = [17, 20, 176, 192, 224, 300, 400, 510, 511, 512, 520, 31000]
+    sent = 0
+    for _ in range(8):
+        for command in commands:
+            p = [rng.choice(values) for _ in range(7)]
+            rig.gcs.mav.command_long_send(1, 1, command, 0, *p)
+            rig.gcs.mav.command_int_send(1, 1, rng.choice([0, 3, 5, 6, 99]), command, 0, 0,
+                                         *p[:4], rng.randint(-2**31, 2**31 - 1),
+                                         rng.randint(-2**31, 2**31 - 1), p[6])
+            sent += 2
+        acks = [m for m in rig.pump(virtual_s=0.3) if m.get_type() == "COMMAND_ACK"]
+        assert len(acks) == 2 * len(commands), "every command is answered"
+    assert sent == rig.server.statistics().commands_acked
+    assert rig.command(512, 148.0).result == 0

@@ -305,8 +305,9 @@ class Simulation:
             return False
         if mode is PlaneMode.AUTO and not self._store.start():
             return False
-        if mode is not self._mode or mode is PlaneMode.AUTO:
-            self._event("mode", {"from": self._mode.name, "to": mode.name})
+        if mode is self._mode:
+            return True  # as ArduPlane: setting the current mode changes nothing
+        self._event("mode", {"from": self._mode.name, "to": mode.name})
         self._mode = mode
         self.guidance.enter_mode(mode, self._state)
         return True

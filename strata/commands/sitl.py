@@ -88,6 +88,7 @@ def run_sitl(args: argparse.Namespace) -> int:
     if speedup is None and conn and not args.lockstep:
         speedup = 1.0
     sim = build_simulation(sc, log_dir=out)
+    _sigterm_interrupts()
     server = None
     status = "ok"
     stats = None
@@ -120,6 +121,20 @@ def run_sitl(args: argparse.Namespace) -> int:
     else:
         _print_summary(sim, verdict, stats, out, png)
     return 0
+
+
+def _sigterm_interrupts() -> None:
+    """SIGTERM ends the flight like Ctrl-C: the logs and the tlog are still closed."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
 
 
 def _open_server(sim: Any, conn: str, sc: Any, out: Path) -> Any:

@@ -266,3 +266,65 @@ def test_in_flight_mission_change_through_the_store(example: Path) -> None:
     sim.run(300.0)
     track = sim.track()
     assert np.hypot(track[:, 0] + 5000.0, track[:, 1] + 5000.0).min() < 100.0
+
+
+@pytest.mark.network
+def test_mission_upload_and_reposition_over_mavlink_fly_the_aircraft(example: Path) -> None:
+    """A pymavlink peer uploads a new mission while the aircraft flies AUTO (lockstep), then
+    sends DO_REPOSITION: the executive flies both (ArduPilot run-on for the running item)."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    from sitl.mavlink_server import MavlinkServer
+
+    sim = _sim(example)
+    server = MavlinkServer(sim, "udpin:127.0.0.1:0", clock=sim.time_s)
+    client = None
+    try:
+        sim.attach_server(server)
+        client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{server.local_address[1]}",  # type: ignore[index]
+                                            source_system=250, source_component=190,
+                                            dialect="ardupilotmega")
+        client.mav.heartbeat_send(6, 8, 0, 0, 4)
+        sim.run(5.0)
+        far = sim.frame.to_latlon(-4000.0, -4000.0)
+        goal = sim.frame.to_latlon(-2500.0, 2500.0)
+        items = [(sim.home.lat_deg, sim.home.lon_deg, 0.0, 0), (*far, 550.0, 6),
+                 (*goal, 550.0, 6)]
+        client.mav.mission_count_send(1, 1, len(items), 0)
+        ack = None
+        for _ in range(200):
+            sim.run(0.1)
+            while (m := client.recv_match(blocking=False)) is not None:
+                if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+                    lat, lon, alt, frame = items[m.seq]
+                    client.mav.mission_item_int_send(
+                        1, 1, m.seq, frame, 16, 0, 1, 0, 0, 0, 0, round(float(lat) * 1e7),
+                        round(float(lon) * 1e7), alt, 0)
+                elif m.get_type() == "MISSION_ACK":
+                    ack = m
+            if ack is not None:
+                break
+        assert ack is not None and ack.type == 0  # MAV_MISSION_ACCEPTED
+        sim.run(220.0)
+        track = sim.track()
+        assert np.hypot(track[:, 0] + 2500.0, track[:, 1] - 2500.0).min() < 100.0
+        assert np.hypot(track[:, 0] + 4000.0, track[:, 1] + 4000.0).min() > 2000.0  # run-on
+        # DO_REPOSITION (COMMAND_INT, change-mode flag) -> GUIDED loiter at the point.
+        lat, lon = sim.frame.to_latlon(1000.0, -1000.0)
+        client.mav.command_int_send(1, 1, 0, 192, 0, 0, -1, 1, 0, 0,
+                                    round(float(lat) * 1e7), round(float(lon) * 1e7), 1250.0)
+        for _ in range(20):
+            sim.run(0.1)
+            if sim.mode is PlaneMode.GUIDED:
+                break
+        assert sim.mode is PlaneMode.GUIDED
+        sim.run(150.0)
+        s = sim.state
+        r = sim.guidance.loiter_radius_m(None, s.airspeed_mps)
+        assert math.hypot(s.x_m - 1000.0, s.y_m + 1000.0) == pytest.approx(r, abs=15.0)
+        assert s.alt_amsl_m == pytest.approx(1250.0, abs=3.0)
+    finally:
+        server.close()
+        if client is not None:
+            client.close()

@@ -120,6 +120,19 @@ class RunStatistics:
 
 
 @dataclass(frozen=True)
+class SimStatistics:
+    """Counters since the simulation was built (an immutable record)."""
+
+    steps: int
+    sim_time_s: float
+    events: int
+    contacts_sensed: int
+    collisions: int
+    mode: str
+    current_seq: int
+
+
+@dataclass(frozen=True)
 class SimEvent:
     """Something that happened (the JSONL log's records)."""
 
@@ -260,6 +273,7 @@ class Simulation:
             (initial.x_m, initial.y_m, initial.alt_amsl_m, initial.time_s)]
         self._log = log
         self._steps = 0
+        self._sensed = 0
         self._next_sensor_s = 0.0
         self._next_terrain_s = 0.0
         self._next_adsb_s = 0.0
@@ -397,6 +411,10 @@ class Simulation:
     def verdict(self) -> TruthVerdict:
         return self.truth.verdict()
 
+    def statistics(self) -> SimStatistics:
+        return SimStatistics(self._steps, self.time_s(), len(self._events), self._sensed,
+                             self.truth.collision_count, self._mode.name, self._store.current)
+
     def step(self) -> list[CollisionEvent]:
         """One fixed-order step (see the module docstring); returns new collision events."""
         dt = self.dt_s
@@ -449,20 +467,21 @@ class Simulation:
         s = self._state
         pose = OwnPose(t, s.x_m, s.y_m, s.alt_amsl_m, s.bank_rad, s.flight_path_rad,
                        s.heading_rad)
+        found: list[ObstacleContact | AdsbContact] = []
         if due_obs:
             self._next_sensor_s = t + 1.0 / cfg.sensor_rate_hz
-            self._pending.extend(sense_obstacles(
-                pose, self.obstacles, self._surfaces, cfg.sheet, cfg.noise, self._rng,
-                max_points_per_obstacle=cfg.max_points_per_obstacle))
+            found += sense_obstacles(pose, self.obstacles, self._surfaces, cfg.sheet, cfg.noise,
+                                     self._rng, max_points_per_obstacle=cfg.max_points_per_obstacle)
         if due_ter:
             self._next_terrain_s = t + 1.0 / cfg.terrain_scan_rate_hz
             assert self.terrain is not None
-            self._pending.extend(sense_terrain(pose, self.terrain, cfg.sheet, cfg.noise,
-                                               self._rng))
+            found += sense_terrain(pose, self.terrain, cfg.sheet, cfg.noise, self._rng)
         if due_adsb:
             self._next_adsb_s = t + 1.0 / cfg.adsb_rate_hz
-            self._pending.extend(sense_intruders(pose, self.intruders, self.frame, cfg.noise,
-                                                 self._rng, adsb_range_m=cfg.adsb_range_m))
+            found += sense_intruders(pose, self.intruders, self.frame, cfg.noise, self._rng,
+                                     adsb_range_m=cfg.adsb_range_m)
+        self._sensed += len(found)
+        self._pending.extend(found)
 
     def run(self, duration_s: float, *, speedup: float | None = None,
             stop_on_collision: bool = False,

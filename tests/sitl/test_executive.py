@@ -55,6 +55,8 @@ def test_fixed_step_order_and_counts(example: Path) -> None:
     out = sim.last_guidance
     assert out is not None and out.target_alt_amsl_m > sim.home.alt_amsl_m
     assert stats.stop_reason is StopReason.DURATION
+    st = sim.statistics()
+    assert (st.steps, st.mode, st.current_seq, st.collisions) == (100, "AUTO", 1, 0)
 
 
 def test_mission_through_a_hidden_obstacle_collides_and_stops(tmp_path: Path) -> None:

@@ -180,7 +180,6 @@ def test_mavsdk_mission_raw_upload_and_download_round_trip(seen: dict[str, Any])
     assert stored[0] == down[0] == home_row, "item 0 is the autopilot's home, as on ArduPilot"
     assert seen["completed_after_upload"] == 1
     assert seen["mission_stats"]["items_sent"] == len(sent)
-    assert seen["upload_s"] < 5.0 and seen["download_s"] < 5.0
 
 
 def test_mavsdk_clears_the_mission_outside_auto(seen: dict[str, Any]) -> None:

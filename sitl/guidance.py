@@ -9,7 +9,8 @@ and ArduPlane mode/command logic, not copied):
   (1/π)·ζ·T·V_ground and K = 4ζ², flying the leg from the previous target to the current
   one; behind the leg start it flies to the start, beyond the end to the end; bank =
   atan(a/g) within the airframe's limit. Loiter circles with ArduPilot's capture/PD +
-  centripetal law; radii smaller than the airframe can fly (eq. 3.2.4) are enlarged.
+  centripetal law; radii smaller than the airframe can fly at the highest ground speed on
+  the circle (airspeed + estimated wind, eq. 3.2.4) are enlarged.
 - Waypoints are reached within an acceptance distance that gives turn-ahead: ArduPlane's
   `turn_distance` — min(WP_RADIUS, L1) scaled by the next turn angle / 90° — or when the
   aircraft passes the line through the waypoint perpendicular to the leg. A per-item
@@ -419,7 +420,12 @@ class Guidance:
         vn, ve = state.vel_north_mps, state.vel_east_mps
         gs = max(math.hypot(vn, ve), 0.1)
         p = self.params
-        radius = self.loiter_radius_m(radius_m, state.airspeed_mps)
+        # The highest ground speed on the circle is airspeed + wind (wind estimated from the
+        # air and ground velocities, as the autopilot's EKF would): size the circle for it.
+        vh = state.airspeed_mps * math.cos(state.flight_path_rad)
+        wind = math.hypot(ve - vh * math.sin(state.heading_rad),
+                          vn - vh * math.cos(state.heading_rad))
+        radius = self.loiter_radius_m(radius_m, state.airspeed_mps + wind)
         omega = 2.0 * math.pi / p.l1_period_s
         kx, kv = omega * omega, 2.0 * p.l1_damping * omega
         k_l1 = 4.0 * p.l1_damping ** 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from sitl.aircraft import PointMassAircraft, Wind, initial_state
@@ -229,3 +230,15 @@ def test_loiter_time_and_change_speed_items() -> None:
                     if math.hypot(s.x_m, s.y_m - 1500.0) < 200.0)
     assert t_loiter_done - t_arrive >= 40.0 - 1e-6
     assert states[-1].airspeed_mps == pytest.approx(28.0, abs=0.5)
+
+
+def test_loiter_in_strong_wind_holds_a_circle_sized_for_the_ground_speed() -> None:
+    wind = Wind(12.0, 0.0)
+    g = Guidance(YAK, FRAME, HOME)
+    states, _, _ = fly(TinyStore([]), 300.0, mode=PlaneMode.LOITER, guidance=g,
+                       start=(0, 0, 650, 0), wind=wind)
+    radius = 1.1 * (36.0 + 12.0) ** 2 / (9.80665 * math.tan(YAK.bank_max_rad))
+    late = [s for s in states if s.time_s > 150.0]
+    radii = np.array([math.hypot(s.x_m, s.y_m) for s in late])
+    assert radii.min() > radius * 0.98 and radii.max() < radius * 1.03
+    assert max(abs(s.bank_rad) for s in late) < YAK.bank_max_rad  # not saturated

@@ -121,3 +121,43 @@ def bench_collision(layer: RealLayer, clock: Callable[[], float], *, n_points: i
     t2 = clock()
     return CollisionBench(layer, n_points, n_segments, segment_sigma_m, tuple(rates),
                           m / (t1 - t0), ms / (t2 - t1), agree)
+
+
+@dataclass(frozen=True)
+class MapRate:
+    backend: str
+    build_s: float
+    points_per_s: float
+    segments_per_s: float
+    free_point_fraction: float
+    free_segment_fraction: float
+
+
+def bench_world_3d(sta_map: object, clock: Callable[[], float], *, n: int = 200_000,
+                   sigma_xy_m: float = 200.0, sigma_z_m: float = 30.0,
+                   seed: int = 0) -> tuple[tuple[MapRate, ...], bool]:
+    """Time the 3-D API (`points_free`, `segments_free`) of `CollisionWorld.from_map` over
+    every layer of a map, per backend; also whether the backends agree on every answer."""
+    from planning.collision import CollisionWorld
+
+    rng = np.random.default_rng(seed)
+    xmin, ymin, xmax, ymax = sta_map.domain  # type: ignore[attr-defined]
+    layers = sta_map.layers  # type: ignore[attr-defined]
+    a = np.column_stack([rng.uniform(xmin, xmax, n), rng.uniform(ymin, ymax, n),
+                         rng.uniform(layers[0].z_lo_m, layers[-1].z_hi_m, n)])
+    b = a + np.column_stack([rng.normal(0, sigma_xy_m, (n, 2)), rng.normal(0, sigma_z_m, n)])
+    rates, answers = [], []
+    for name in sorted(BACKENDS):
+        t0 = clock()
+        world = CollisionWorld.from_map(sta_map, backend=name)
+        t1 = clock()
+        fp = world.points_free(a)
+        t2 = clock()
+        fs = world.segments_free(a, b)
+        t3 = clock()
+        answers.append((fp, fs))
+        rates.append(MapRate(name, t1 - t0, n / (t2 - t1), n / (t3 - t2), float(fp.mean()),
+                             float(fs.mean())))
+    agree = all(np.array_equal(answers[0][0], p) and np.array_equal(answers[0][1], q)
+                for p, q in answers[1:])
+    return tuple(rates), agree

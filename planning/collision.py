@@ -286,6 +286,12 @@ class CollisionWorld:
         del self._sensed[id]
         del self._sensed_backend[id]
 
+    def clear_sensed(self) -> None:
+        """Remove every sensed obstacle (reuse one world across plans: the map part, and
+        the edge-grid index, are built once)."""
+        self._sensed.clear()
+        self._sensed_backend.clear()
+
     def sensed_obstacles(self) -> tuple[SensedObstacle, ...]:
         return tuple(self._sensed.values())
 

@@ -354,6 +354,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--segments", type=int, default=200_000)
     p.add_argument("--sigma", type=float, default=200.0,
                    help="segment length scale (normal offsets), metres")
+    p.add_argument("--map", default=None, help="also time the 3-D API over every layer of "
+                   "this .sta map")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench_collision)
     r = bench_subparsers.add_parser(
@@ -412,6 +414,20 @@ def _bench_collision(args: argparse.Namespace) -> int:
                      f"{r.blocked_segment_fraction:.1%}")
     lines.append(f"  anchor (scalar shapely loop): points {res.anchor_points_per_s / 1e3:.0f} "
                  f"k/s, segments {res.anchor_segments_per_s / 1e3:.0f} k/s")
+    if args.map is not None:
+        from planning._collision_bench import bench_world_3d
+        from sta_maps.io import load
+
+        sta = load(args.map)
+        rates3, agree3 = bench_world_3d(sta, time.perf_counter)
+        obj["map_3d"] = {"map": args.map, "backends_agree": agree3,
+                         "rates": [dataclasses.asdict(r) for r in rates3]}
+        lines.append(f"3-D API over {len(sta.layers)} layers of {args.map} (200k random "
+                     f"points/segments; backends agree: {agree3})")
+        for r in rates3:
+            lines.append(f"  {r.backend:10s} build {r.build_s * 1e3:7.1f} ms  points "
+                         f"{r.points_per_s / 1e6:6.2f} M/s  segments "
+                         f"{r.segments_per_s / 1e3:7.0f} k/s")
     _emit(obj, args.json, lines)
     return 0
 

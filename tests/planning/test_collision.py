@@ -143,6 +143,10 @@ def test_boxes_and_ids(world: CollisionWorld) -> None:
         world.add_box(0, 0, 1, 1, 0, 1, id="tower")
     assert not world.points_free(np.array([[850.0, 150.0, 280.0]]))[0]
     assert [o.id for o in world.sensed_obstacles()] == ["tower"]
+    world.clear_sensed()
+    assert world.sensed_obstacles() == ()
+    assert world.points_free(np.array([[850.0, 150.0, 280.0]]))[0]
+    world.add_box(800, 100, 900, 200, 0.0, 1000.0, id="tower")  # the id is free again
     with pytest.raises(ValueError, match="empty"):
         world.add_box(5, 5, 5, 6, 0, 1)
 

@@ -330,3 +330,17 @@ def test_mission_upload_and_reposition_over_mavlink_fly_the_aircraft(example: Pa
         server.close()
         if client is not None:
             client.close()
+
+
+def test_plot_writes_a_png_of_the_flight(example: Path, tmp_path: Path) -> None:
+    from sitl.plot import plot_flight
+
+    sim = _sim(example)
+    sim.run(60.0)
+    out = plot_flight(tmp_path / "f.png", terrain=sim.terrain, track_xyz_t=sim.track(),
+                      waypoints_xy=[(0.0, 2000.0), (2000.0, 2000.0)], obstacles=sim.obstacles,
+                      intruders=sim.intruders, title="t")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir() if p.suffix == ".png"] == ["f.png"]
+    with pytest.raises(ValueError, match="non-empty"):
+        plot_flight(tmp_path / "g.png", terrain=None, track_xyz_t=np.zeros((0, 4)))

@@ -34,7 +34,8 @@ class Rig:
     """A SimpleCore + MavlinkServer on a free loopback port and a pymavlink GCS."""
 
     def __init__(self, tmp_path: Path, *, signing_key: bytes | None = None,
-                 gcs_key: bytes | None = None, **server_kw: Any) -> None:
+                 gcs_key: bytes | None = None, gcs_ids: tuple[int, int] = (255, 190),
+                 **server_kw: Any) -> None:
         self.t_s = 0.0
         self.core = SimpleCore(HOME)
         self.tlog = tmp_path / "sitl.tlog"
@@ -43,8 +44,8 @@ class Rig:
         address = self.server.local_address
         assert address is not None
         self.gcs: Any = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{address[1]}", source_system=255, source_component=190,
-            dialect="ardupilotmega")
+            f"udpout:127.0.0.1:{address[1]}", source_system=gcs_ids[0],
+            source_component=gcs_ids[1], dialect="ardupilotmega")
         if gcs_key is not None:
             self.gcs.setup_signing(gcs_key, sign_outgoing=True)
         self.gcs.mav.heartbeat_send(6, 8, 0, 0, 0)  # a udpin peer learns our address
@@ -473,3 +474,13 @@ def test_absurd_command_parameters_are_answered_not_crashed_on(rig: Rig) -> None
         assert len(acks) == 2 * len(commands), "every command is answered"
     assert sent == rig.server.statistics().commands_acked
     assert rig.command(512, 148.0).result == 0
+
+
+def test_a_companion_on_the_autopilots_system_id_is_served(tmp_path: Path) -> None:
+    r = Rig(tmp_path, gcs_ids=(1, 191))  # MAV_COMP_ID_ONBOARD_COMPUTER on system 1
+    try:
+        assert r.command(400, 1.0).result == 0 and r.core.armed
+        ack, _texts = _upload(r, [(HOME.lat_deg + 0.003, HOME.lon_deg, 100.0)])
+        assert ack.type == 0 and ack.target_component == 191 and r.core.mission.count == 2
+    finally:
+        r.close()

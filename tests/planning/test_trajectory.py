@@ -143,11 +143,38 @@ def test_ode_bridge_reaches_a_goal_on_an_achievable_circle_within_the_bank_limit
     assert best.distance_to_goal < 0.02 * r_min
     end = best.sample(1.0)[-1]
     assert math.hypot(end[0] - goal[0], end[1] - goal[1]) < 0.02 * r_min
-    assert best.bank_rad == pytest.approx(bank, abs=math.radians(1.5))
+    assert best.banks_rad[0] == pytest.approx(bank, abs=math.radians(1.5))
     for b in bridges:
-        assert abs(b.bank_rad) <= max_bank + 1e-12
+        assert len(b.banks_rad) == 1
+        assert max(abs(x) for x in b.banks_rad) <= max_bank + 1e-12
         assert b.max_curvature_per_m <= 1.0 / r_min * (1 + 1e-12)
     assert [b.distance_to_goal for b in bridges] == sorted(b.distance_to_goal for b in bridges)
+
+
+def test_two_phase_bridges_land_closer_within_the_bank_limit() -> None:
+    v, max_bank = 25.0, math.radians(30.0)
+    r = T.turn_radius_m(v, max_bank)
+    rng = np.random.default_rng(11)
+    gaps1, gaps2 = [], []
+    for _ in range(12):
+        goal = (rng.uniform(-3 * r, 3 * r), rng.uniform(-3 * r, 3 * r), rng.uniform(-3, 3))
+        one = T.ode_bridge_candidates((0.0, 0.0, 0.0), goal, v, max_bank, phases=1)
+        two = T.ode_bridge_candidates((0.0, 0.0, 0.0), goal, v, max_bank, phases=2)
+        gaps1.append(one[0].distance_to_goal)
+        gaps2.append(two[0].distance_to_goal)
+        best = two[0]
+        assert len(best.banks_rad) in (1, 2) and len(best.durations_s) == len(best.banks_rad)
+        assert max(abs(b) for b in best.banks_rad) <= max_bank + 1e-12
+        pts = best.sample(2.0)
+        assert np.all(np.hypot(*np.diff(pts[:, :2], axis=0).T) <= 2.0 + 1e-9)
+        assert np.all(_menger(pts[:, :2]) <= (1 / r) * (1 + 1e-3) + 1e-9)
+        end = pts[-1]
+        dpsi = (end[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi
+        measured = math.sqrt((end[0] - goal[0]) ** 2 + (end[1] - goal[1]) ** 2
+                             + (r * dpsi) ** 2)
+        assert measured == pytest.approx(best.distance_to_goal, abs=0.02 * r)
+    assert np.median(gaps2) < 0.5 * np.median(gaps1)
+    assert all(b <= a + 0.05 * r for a, b in zip(gaps1, gaps2, strict=True))
 
 
 ZIGZAG = np.array([[0, 0], [600, 0], [640, 80], [680, 0], [1400, 0]], float)
@@ -162,7 +189,7 @@ def test_short_legs_fail_the_condition_and_get_ode_bridges() -> None:
     ode = next(leg for leg in tr.legs if leg.kind is T.LegKind.ODE)
     assert "condition fails" in ode.reason
     assert isinstance(ode.path, T.OdeBridge)
-    assert abs(ode.path.bank_rad) <= bank + 1e-12
+    assert max(abs(b) for b in ode.path.banks_rad) <= bank + 1e-12
     # Continuous and flyable across the bridge and the rejoining leg.
     pts = tr.samples
     assert np.all(np.hypot(*np.diff(pts[:, :2], axis=0).T) <= 2.0 + 1e-6)
@@ -295,7 +322,7 @@ def test_every_trajectory_is_continuous_bounded_in_curvature_and_ends_at_the_goa
     for leg in tr.legs:
         assert leg.kind in (T.LegKind.DUBINS, T.LegKind.ODE)
         if leg.kind is T.LegKind.ODE:
-            assert abs(leg.path.bank_rad) <= bank + 1e-12
+            assert max(abs(b) for b in leg.path.banks_rad) <= bank + 1e-12
         # Eq. 4.2.5 moves waypoints along their legs only, never past the next waypoint.
         gx, gy, _ = leg.goal_pose
         assert shapely.distance(line, shapely.Point(gx, gy)) < 1e-6 * (1 + tr.length_m)
@@ -333,7 +360,7 @@ def test_a_blocked_ode_candidate_gives_way_to_the_next_closest() -> None:
     leg = tr.legs[j]
     assert leg.free and leg.kind in (T.LegKind.ODE, T.LegKind.DUBINS)
     if leg.kind is T.LegKind.ODE:
-        assert leg.path.bank_rad != ode.path.bank_rad
+        assert leg.path.banks_rad != ode.path.banks_rad
         assert leg.end_gap_m >= ode.end_gap_m  # the next closest, not a better one
     assert tr.ok
     fine = tr.sample(0.5)

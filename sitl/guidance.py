@@ -206,11 +206,10 @@ class Guidance:
         return self._loiter_at(state, self._loiter, None, None)
 
     def _auto(self, state: AircraftState, mission: MissionStore) -> GuidanceOutput:
-        reached: int | None = None
         for _ in range(16):  # DO commands, skips and jumps resolve without flying
             item = self._active_item(mission)
             if item is None:
-                return self._finish(state, reached, PlaneMode.RTL)
+                return self._finish(state, PlaneMode.RTL)
             if item is not self._flying:
                 self._start_item(item, state, mission)
             if item.command in FLOWN_NAV_COMMANDS:
@@ -221,11 +220,8 @@ class Guidance:
                 continue
             self._advance(mission, item, keep_origin=True)  # DO commands: no ITEM_REACHED
         else:
-            return self._finish(state, reached, None)
-        out = self._fly_item(item, state, mission)
-        if out.reached_seq is None and reached is not None:
-            out = _with_reached(out, reached)
-        return out
+            return self._finish(state, None)  # a DO_JUMP loop without navigation: hold here
+        return self._fly_item(item, state, mission)
 
     def _active_item(self, mission: MissionStore) -> MissionItem | None:
         active = getattr(mission, "active_item", None)
@@ -294,11 +290,9 @@ class Guidance:
             self._origin = self._item_target
         return reached if reached is not None else item.seq
 
-    def _finish(self, state: AircraftState, reached: int | None,
-                request: PlaneMode | None) -> GuidanceOutput:
+    def _finish(self, state: AircraftState, request: PlaneMode | None) -> GuidanceOutput:
         here = self._item_target or _Target(state.x_m, state.y_m, state.alt_amsl_m)
-        out = self._loiter_at(state, here, None, request)
-        return _with_reached(out, reached) if reached is not None else out
+        return self._loiter_at(state, here, None, request)
 
     def _fly_item(self, item: MissionItem, state: AircraftState,
                   mission: MissionStore) -> GuidanceOutput:

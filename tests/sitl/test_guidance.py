@@ -242,3 +242,16 @@ def test_loiter_in_strong_wind_holds_a_circle_sized_for_the_ground_speed() -> No
     radii = np.array([math.hypot(s.x_m, s.y_m) for s in late])
     assert radii.min() > radius * 0.98 and radii.max() < radius * 1.03
     assert max(abs(s.bank_rad) for s in late) < YAK.bank_max_rad  # not saturated
+
+
+def test_do_jump_repeats_then_the_mission_ends() -> None:
+    items = [wp(1, 0.0, 1500.0, 150.0), wp(2, 1500.0, 1500.0, 150.0),
+             replace(wp(3, 0.0, 0.0, 0.0, command=177), frame=2, x=0, y=0, param1=1.0,
+                     param2=1.0)]
+    store = Store(HOME)
+    for it in items:
+        store.append(it)
+    store.start()
+    _, reached, modes = fly(store, 300.0)
+    assert [r[0] for r in reached] == [1, 2, 1, 2]
+    assert modes[-1] is PlaneMode.RTL

@@ -56,7 +56,7 @@ MISSION_FRESH_S = 10.0
 LOOP_PERIOD_S = 0.01
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                               "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK",
-                              "MISSION_CURRENT"})
+                              "MISSION_CURRENT", "COMMAND_ACK"})
 
 
 class NoPlanner:
@@ -406,7 +406,8 @@ class Daemon:
         speed = max(self.telemetry.groundspeed_mps or 20.0, 10.0)
         reason = threat_reason(np.array([pose.x_m, pose.y_m, pose.alt_amsl_m]), route, obs,
                                tracks, r_safe_m=s.r_safe_m, lookahead_m=speed * s.lookahead_s,
-                               lookahead_s=s.lookahead_s)
+                               lookahead_s=s.lookahead_s,
+                               obstacle_clearance_m=s.obstacle_clearance_m)
         if reason is not None:
             self._last_threat_s = now
             if not self.state.threat or self.state.phase is sv.Phase.NOMINAL:
@@ -577,9 +578,10 @@ def build_revision(mission: Mission, current_seq: int, d: sv.PlannerDecision, ge
     """The revised mission for decision `d`, and the index of its first new item.
 
     Items up to the current one stay (the current one too unless `replace_current`); the
-    decision's waypoints follow as NAV_WAYPOINTs (altitude relative to home); then the old
-    items from the rejoin point on. `rejoin_index` counts positioned items from the current
-    one, as `PlanRequest.route` does.
+    decision's waypoints follow as NAV_WAYPOINTs (altitude relative to home), padded by
+    repeating the last one when fewer than the items they replace (so the count is kept);
+    then the old items from the rejoin point on. `rejoin_index` counts positioned items from
+    the current one, as `PlanRequest.route` does.
     """
     cur = max(current_seq, 1)
     keep = cur if d.replace_current else cur + 1
@@ -594,6 +596,12 @@ def build_revision(mission: Mission, current_seq: int, d: sv.PlannerDecision, ge
         new.append(MissionItem(seq=0, frame=MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                command=MAV_CMD_NAV_WAYPOINT, x_e7=round(lat * 1e7),
                                y_e7=round(lon * 1e7), z_m=alt - home_alt_m))
+    span = len(mission) - keep - len(rest)
+    if rest and new and len(new) < span:
+        # keep the count (and every later item's index): repeat the last detour waypoint, so
+        # the write is partial and touches only the changed items (a repeated waypoint is
+        # reached at once and costs nothing in flight)
+        new.extend([new[-1]] * (span - len(new)))
     return make_mission([*mission[:keep], *new, *rest]), keep
 
 

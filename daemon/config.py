@@ -47,7 +47,8 @@ class MapConfig:
 class SupervisorSection:
     fallback: str = "loiter"  # loiter | climb | rtl
     climb_m: float = 100.0
-    r_safe_m: float = 463.0  # 0.25 nm (the source's small-UAS safety radius)
+    r_safe_m: float = 463.0  # 0.25 nm (the source's small-UAS safety radius), intruders
+    obstacle_clearance_m: float = 100.0  # sensed obstacle points vs the legs ahead
     lookahead_s: float = 60.0
     threat_timeout_s: float = 1.0
     sdr_timeout_s: float = 1.5
@@ -105,6 +106,7 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "mavlink.connect": (lambda v: bool(v.strip()), "non-empty"),
     "supervisor.fallback": (lambda v: v in ("loiter", "climb", "rtl"), "loiter|climb|rtl"),
     "supervisor.r_safe_m": (_positive, "> 0"),
+    "supervisor.obstacle_clearance_m": (_positive, "> 0"),
     "supervisor.climb_m": (_positive, "> 0"),
     "supervisor.lookahead_s": (_positive, "> 0"),
     "supervisor.planner_budget_s": (_positive, "> 0"),

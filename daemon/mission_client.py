@@ -7,7 +7,8 @@ a real link and in a test with virtual time.
 
 Transfers (`Transfer` subclasses): `Download` (REQUEST_LIST → COUNT → REQUEST_INT/ITEM_INT …
 → ACK), `Upload` (COUNT → the autopilot requests every item → ACK), `PartialWrite`
-(WRITE_PARTIAL_LIST start..end → requests → ACK) and `SetCurrent` (MISSION_SET_CURRENT →
+(WRITE_PARTIAL_LIST start..end → requests → ACK), `ReadItems` (a spot check) and
+`SetCurrent` (MAV_CMD_DO_SET_MISSION_CURRENT → COMMAND_ACK, or MISSION_SET_CURRENT →
 MISSION_CURRENT). Timeouts follow the MAVLink mission-protocol recommendation: 1500 ms for a
 protocol step, 250 ms per item while downloading, 5 retries of the last message.
 
@@ -49,6 +50,9 @@ MAX_RETRIES = 5
 MAV_MISSION_ACCEPTED = 0
 MAV_MISSION_INVALID_SEQUENCE = 13
 MAV_MISSION_DENIED = 14
+MAV_CMD_DO_SET_MISSION_CURRENT = 224
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_UNSUPPORTED = 3
 SOFT_ERROR_WAIT_S = 0.1
 MAX_REPLANS = 3
 
@@ -390,7 +394,9 @@ class PartialWrite(_Write):
 
 
 class SetCurrent(Transfer):
-    """MISSION_SET_CURRENT(seq), done when MISSION_CURRENT reports seq."""
+    """Make `seq` the current item: MAV_CMD_DO_SET_MISSION_CURRENT (answered by COMMAND_ACK),
+    or the legacy MISSION_SET_CURRENT message (answered by MISSION_CURRENT) when the command
+    is refused as unsupported or unanswered; retries alternate between the two."""
 
     name = "set_current"
 
@@ -399,16 +405,35 @@ class SetCurrent(Transfer):
         if seq < 0:
             raise ValueError(f"set_current: seq must be ≥ 0, got {seq}")
         self.seq = seq
+        self._legacy = False
 
     def _start(self) -> None:
-        self._send(mavlink.MAVLink_mission_set_current_message(
-            self.target_system, self.target_component, self.seq))
+        if self._legacy:
+            self._send(mavlink.MAVLink_mission_set_current_message(
+                self.target_system, self.target_component, self.seq))
+        else:
+            self._send(mavlink.MAVLink_command_long_message(
+                self.target_system, self.target_component, MAV_CMD_DO_SET_MISSION_CURRENT, 0,
+                float(self.seq), 0, 0, 0, 0, 0, 0))
 
-    _resend = _start
+    def _resend(self) -> None:
+        self._legacy = not self._legacy
+        self._start()
 
     def _on_message(self, msg: Any) -> None:
-        if msg.get_type() == "MISSION_CURRENT" and int(msg.seq) == self.seq:
+        kind = msg.get_type()
+        if kind == "MISSION_CURRENT" and int(msg.seq) == self.seq:
             self._finish(TransferStatus.DONE)
+        elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_DO_SET_MISSION_CURRENT:
+            self._ack_type = int(msg.result)
+            if msg.result == MAV_RESULT_ACCEPTED:
+                self._finish(TransferStatus.DONE)
+            elif msg.result == MAV_RESULT_UNSUPPORTED:
+                self._legacy = True
+                self._start()
+            else:
+                self._finish(TransferStatus.REJECTED, f"set_current: COMMAND_ACK result "
+                             f"{msg.result}")
         else:
             self._ignore()
 

@@ -49,14 +49,17 @@ def legs_ahead(position: np.ndarray, route: Sequence[Sequence[float]],
 
 def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
                   obstacles: np.ndarray, tracks: Sequence[Track], *, r_safe_m: float,
-                  lookahead_m: float, lookahead_s: float) -> str | None:
-    """Why the legs ahead are threatened, or None."""
+                  lookahead_m: float, lookahead_s: float,
+                  obstacle_clearance_m: float | None = None) -> str | None:
+    """Why the legs ahead are threatened, or None. Obstacle points count within
+    `obstacle_clearance_m` (default `r_safe_m`), intruders by their CPA against `r_safe_m`."""
+    clearance = r_safe_m if obstacle_clearance_m is None else obstacle_clearance_m
     poly = legs_ahead(position, route, lookahead_m)
     if len(obstacles):
         d = points_to_polyline_m(np.asarray(obstacles, dtype=float).reshape(-1, 3), poly)
-        hit = d < r_safe_m
+        hit = d < clearance
         if hit.any():
-            return f"{int(hit.sum())} obstacle point(s) within {r_safe_m:.0f} m of the legs " \
+            return f"{int(hit.sum())} obstacle point(s) within {clearance:.0f} m of the legs " \
                    f"ahead (closest {float(d.min()):.0f} m)"
     for tr in tracks:
         cpa = tr.cpa

@@ -1,15 +1,16 @@
 """The daemon's `PlannerPort` over the real DDRRT (`planning.ddrrt`) and the STA map.
 
 One `plan(request, stop, progress)` call builds the collision world of the map
-(`planning.collision.CollisionWorld.from_map`, built once) plus the sensed obstacles (a small
-box per contact point, inflated by the world's safety radius) and the intruder tracks
-(constant velocity, time-indexed), picks the rejoin waypoint (the first mission waypoint
-past every threatening contact), asks the map's router for the cell route from the
-aircraft's cell to the rejoin waypoint's cell, and runs `DDRRT.solve` with the injected stop
-condition. The continuation is thinned to mission waypoints by greedy shortcuts, each straight leg
-checked against the same world. The planner's own decision trace
-(ENTER_SDR / REROUTE / LAYER_CHANGE) is replayed to the supervisor as progress before the
-decision — the DDRRT reports its trace when `solve` returns, not live.
+(`planning.collision.CollisionWorld.from_map`) plus the sensed obstacles (a box per contact
+point, sized so that with the world's inflation it keeps `obstacle_clearance_m`) and the
+intruder tracks (constant velocity, time-indexed), picks the rejoin waypoint (the first
+mission waypoint past every threatening contact), asks the map's router for the cell route
+from the aircraft's cell to the rejoin waypoint's cell (the SDR window), and runs
+`DDRRT.solve` toward the mission's own waypoints with the injected stop condition. The
+continuation is thinned to mission waypoints by greedy shortcuts, each straight leg checked
+against the same world. The planner's decision trace (ENTER_SDR / REROUTE / LAYER_CHANGE)
+is replayed to the supervisor as progress before the decision — the DDRRT reports its
+trace when `solve` returns, not live.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def planner_for(sta_map: Any, cfg: Any) -> sv.PlannerPort:
 
         return NoPlanner()
     return DdrrtPort(sta_map, r_safe_m=cfg.supervisor.r_safe_m,
+                     obstacle_clearance_m=cfg.supervisor.obstacle_clearance_m,
                      layer=cfg.map.layer if cfg.map.layer >= 0 else None)
 
 
@@ -51,8 +53,8 @@ def rejoin_index(route: np.ndarray, obstacles: np.ndarray, clearance_m: float) -
 class DdrrtPort:
     """`PlannerPort` running `planning.ddrrt.DDRRT` on an `StaMap`."""
 
-    def __init__(self, sta_map: Any, *, r_safe_m: float, layer: int | None = None,
-                 params: Any = None, seed: int = 0) -> None:
+    def __init__(self, sta_map: Any, *, r_safe_m: float, obstacle_clearance_m: float = 100.0,
+                 layer: int | None = None, params: Any = None, seed: int = 0) -> None:
         from planning.collision import CollisionWorld
         from planning.ddrrt import DdrrtParams
         from planning.ddrrt.routing import MapRouter
@@ -62,6 +64,7 @@ class DdrrtPort:
         self._router = MapRouter(sta_map)
         self._params = params if params is not None else DdrrtParams()
         self._r_safe_m = r_safe_m
+        self._clearance_m = obstacle_clearance_m
         self._layer = layer
         self._seed = seed
         self.last_result: Any = None
@@ -83,7 +86,7 @@ class DdrrtPort:
         if len(route) == 0:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason="no route ahead")
         obstacles = np.asarray(request.obstacles, dtype=float).reshape(-1, 3)
-        j = rejoin_index(route, obstacles, 2.0 * self._r_safe_m)
+        j = rejoin_index(route, obstacles, 2.0 * self._clearance_m)
         goal = route[j]
         cells = m.locate(np.array([[x, y], goal[:2]]), layer)
         if cells[0] < 0 or cells[1] < 0:
@@ -95,16 +98,19 @@ class DdrrtPort:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
                                       reason="no cell route to the rejoin waypoint")
         world = self._world_factory()
+        # the world inflates each box by its radius; size it so the clearance is kept
+        half = max(OBSTACLE_BOX_HALF_M, self._clearance_m - world.radius_m)
         for k, (ox, oy, oz) in enumerate(obstacles):
-            world.add_box(ox - OBSTACLE_BOX_HALF_M, oy - OBSTACLE_BOX_HALF_M,
-                          ox + OBSTACLE_BOX_HALF_M, oy + OBSTACLE_BOX_HALF_M,
+            world.add_box(ox - half, oy - half, ox + half, oy + half,
                           oz - OBSTACLE_BOX_HEIGHT_M, oz + OBSTACLE_BOX_HEIGHT_M, id=f"c{k}")
         world.set_intruders([Intruder(tuple(p), tuple(v), 0.0, self._r_safe_m, id=f"i{k}")
                              for k, (p, v) in enumerate(request.intruders)])
-        wps = self._router.waypoints(routes[0])
+        # PDR follows the mission's own waypoints up to the rejoin one (they were planned on
+        # this map; an obstructed one is dropped by the DDRRT's corruption rule); the cell
+        # route bounds SDR
         problem = PlanProblem(
             start=AircraftState(x, y, alt, request.course_rad, 0.0),
-            goal_xy=(float(goal[0]), float(goal[1])), waypoints=wps[1:] if len(wps) > 1 else wps,
+            goal_xy=(float(goal[0]), float(goal[1])), waypoints=route[:j + 1, :2],
             route_cells=routes[0], layer=layer)
         planner = DDRRT(m, world, self._params, seed=self._seed + pid)
         result = planner.solve(problem, stop)

@@ -1,8 +1,9 @@
 """The SITL's ArduPilot-like mission protocol (sitl.mission_protocol) as an in-process peer.
 
-Only message translation lives here (pymavlink message ↔ the protocol's events/actions);
-the autopilot behaviour is the SITL's. A `LossyPipe` in virtual time drops, duplicates,
-delays and reorders messages with a seeded generator, so a failing case replays.
+Message translation is the SITL's own (`sitl.mavlink_server.mission_event` /
+`encode_mission_action`); only MISSION_SET_CURRENT is answered here, as the server does.
+A `LossyPipe` in virtual time drops, duplicates, delays and reorders messages with a
+seeded generator, so a failing case replays.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl import mission_protocol as mp
 from sitl.core import Home
-from sitl.core import MissionItem as SitlItem
+from sitl.mavlink_server import encode_mission_action, mission_event
 from sitl.mission_store import Store
 from tests.daemon._mav import FakeClock
 
@@ -80,46 +81,17 @@ class SitlMissionPeer:
         return self._rx.parse_buffer(msg.pack(self._tx))[0]
 
     def _on_action(self, action: mp.Action) -> None:
-        if isinstance(action, mp.SendRequest):
-            msg = mavlink.MAVLink_mission_request_int_message(255, 195, action.seq,
-                                                              action.mission_type)
-        elif isinstance(action, mp.SendItem):
-            it = action.item
-            msg = mavlink.MAVLink_mission_item_int_message(
-                255, 195, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1,
-                it.param2, it.param3, it.param4, it.x, it.y, it.z, it.mission_type)
-        elif isinstance(action, mp.SendCount):
-            msg = mavlink.MAVLink_mission_count_message(255, 195, action.count,
-                                                        action.mission_type)
-        else:
-            msg = mavlink.MAVLink_mission_ack_message(255, 195, int(action.result),
-                                                      action.mission_type)
-        self.down.put(self._encode(msg))
+        self.down.put(self._encode(encode_mission_action(self._tx, action)))
 
     def _deliver(self, msg: Any) -> None:
-        kind = msg.get_type()
-        if kind == "MISSION_COUNT":
-            ev: mp.Event = mp.CountIn(msg.count, msg.mission_type)
-        elif kind == "MISSION_WRITE_PARTIAL_LIST":
-            ev = mp.WritePartialListIn(msg.start_index, msg.end_index, msg.mission_type)
-        elif kind == "MISSION_ITEM_INT":
-            ev = mp.ItemIn(SitlItem(msg.seq, msg.frame, msg.command, msg.current,
-                                    msg.autocontinue, msg.param1, msg.param2, msg.param3,
-                                    msg.param4, msg.x, msg.y, msg.z, msg.mission_type))
-        elif kind == "MISSION_REQUEST_LIST":
-            ev = mp.RequestListIn(msg.mission_type)
-        elif kind == "MISSION_REQUEST_INT":
-            ev = mp.RequestIn(msg.seq, msg.mission_type)
-        elif kind == "MISSION_ACK":
-            ev = mp.AckIn(msg.type, msg.mission_type)
-        elif kind == "MISSION_SET_CURRENT":
+        if msg.get_type() == "MISSION_SET_CURRENT":
             self.store.set_current(msg.seq)
             self.down.put(self._encode(mavlink.MAVLink_mission_current_message(
                 self.store.current, self.store.count)))
             return
-        else:
-            return
-        self.protocol.handle(ev, DAEMON)
+        ev = mission_event(msg)
+        if ev is not None:
+            self.protocol.handle(ev, DAEMON)
 
     def pump(self, client: Any) -> None:
         """Deliver everything due in both directions, run both sides' timers."""

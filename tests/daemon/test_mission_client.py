@@ -152,14 +152,21 @@ def test_partial_write_opens_with_the_range() -> None:
     assert pw.status is TransferStatus.DONE
 
 
-def test_set_current_waits_for_mission_current() -> None:
+def test_set_current_uses_the_command_and_falls_back_to_the_legacy_message() -> None:
     clock, tx, wire = FakeClock(), Recorder(), Wire()
     sc = SetCurrent(tx, clock, 4, **KW)
     sc.start()
+    assert tx.sent[0].get_type() == "COMMAND_LONG" and tx.sent[0].param1 == 4
+    sc.handle(wire(mavlink.MAVLink_command_ack_message(224, 3)))  # UNSUPPORTED
+    assert tx.sent[-1].get_type() == "MISSION_SET_CURRENT"
     sc.handle(wire(mavlink.MAVLink_mission_current_message(3)))
     assert not sc.done
     sc.handle(wire(mavlink.MAVLink_mission_current_message(4)))
     assert sc.status is TransferStatus.DONE
+    ok = SetCurrent(tx, clock, 2, **KW)
+    ok.start()
+    ok.handle(wire(mavlink.MAVLink_command_ack_message(224, 0)))
+    assert ok.status is TransferStatus.DONE
 
 
 def test_transfers_reject_bad_arguments() -> None:

@@ -350,6 +350,21 @@ class LegCondition(enum.Enum):
     EQ_4_2_4 = "eq_4_2_4"
 
 
+class OnConditionFailure(enum.Enum):
+    """What a leg does first where its condition fails.
+
+    - ODE_BRIDGE (default, the source's Algorithm 5): an ODE bridge, the Dubins words as
+      fallback. The source has only the four CSC words, and LSR/RSL do not exist where
+      eq. 4.2.4 fails, hence its bridges.
+    - DUBINS: the shortest of all six words (with CCC a Dubins path always exists), the ODE
+      bridges as fallback. On the real-DEM routes of the tests this gave 2–4 % shorter
+      trajectories than the bridges (docs/trajectories.md).
+    """
+
+    ODE_BRIDGE = "ode_bridge"
+    DUBINS = "dubins"
+
+
 @dataclass(frozen=True, eq=False)
 class Leg:
     """One leg of a trajectory: from the pose reached so far to the next transformed pose.
@@ -518,7 +533,9 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
                     condition: LegCondition = LegCondition.LEG_FOLLOWING,
                     correct_legs: bool = True, n_banks: int | None = None,
                     ode_phases: int = 2,
-                    bridge_tolerance_m: float | None = None) -> Trajectory:
+                    bridge_tolerance_m: float | None = None,
+                    on_failure: OnConditionFailure = OnConditionFailure.ODE_BRIDGE
+                    ) -> Trajectory:
     """A flyable, collision-checked trajectory through `waypoints_xy` (N, 2) in the ENU frame.
 
     Each leg goes from the pose reached so far to the next waypoint transformed by eq. 4.2.5
@@ -534,6 +551,9 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
     `ode_phases=2` (default, our extension) lets a bridge hold two banks in turn, which
     lands it ~10× closer to its goal pose than the source's one constant bank
     (`ode_phases=1`); see `ode_bridge_candidates`.
+
+    `on_failure=OnConditionFailure.DUBINS` flies the shortest Dubins word instead of a
+    bridge where the condition fails (bridges become the fallback).
 
     `alt_amsl_m` (float or (N,)) is interpolated linearly in arc length along each leg.
     `start_heading_rad` (ENU, atan2) defaults to the first leg's direction.
@@ -605,7 +625,8 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
                         on_plan=on_plan, cond=cond, gap=gap,
                         expected_m=gap + radius * abs(corners[j + 1].turn_rad)
                         if (j + 1) in corners else gap, bridge_tol_m=bridge_tol,
-                        ode_phases=ode_phases, fillet_fits=into_fillet)
+                        ode_phases=ode_phases, fillet_fits=into_fillet,
+                        on_failure=on_failure)
         legs.append(leg)
         if leg.kind is LegKind.ODE:
             current = leg.path.end_pose
@@ -639,7 +660,8 @@ def _plan_leg(j: int, current: tuple[float, float, float], goal: tuple[float, fl
               checker: CollisionChecker | None, spacing: float, n_banks: int | None, *,
               use_dubins: bool, leg_ok: bool, on_plan: bool, cond: bool, gap: float,
               expected_m: float, bridge_tol_m: float, ode_phases: int,
-              fillet_fits: bool = True) -> Leg:
+              fillet_fits: bool = True,
+              on_failure: OnConditionFailure = OnConditionFailure.ODE_BRIDGE) -> Leg:
     """One leg: Dubins first where the condition holds, the ODE bridge first where it fails;
     the other family is the fallback; the first collision-free candidate wins."""
 
@@ -698,6 +720,8 @@ def _plan_leg(j: int, current: tuple[float, float, float], goal: tuple[float, fl
 
     if use_dubins:
         leg = try_dubins("") or try_ode("every Dubins word blocked")
+    elif on_failure is OnConditionFailure.DUBINS:
+        leg = try_dubins(why_fail) or try_ode(f"{why_fail}, every Dubins word blocked")
     else:
         leg = try_ode(why_fail) or try_dubins(
             f"{why_fail}, no free ODE bridge within {bridge_tol_m:.0f} m of the goal pose")

@@ -199,6 +199,18 @@ def test_short_legs_fail_the_condition_and_get_ode_bridges() -> None:
     assert tr.flyable and not tr.ok  # unchecked
 
 
+def test_shortest_dubins_instead_of_bridges_on_request() -> None:
+    v, bank = 25.0, math.radians(30.0)
+    tr = T.plan_trajectory(ZIGZAG, 250.0, v, bank, None, spacing_m=2.0,
+                           on_failure=T.OnConditionFailure.DUBINS)
+    assert all(leg.kind is T.LegKind.DUBINS for leg in tr.legs)
+    failing = [leg for leg in tr.legs if "condition fails" in leg.reason]
+    assert failing and all(not leg.follows_leg for leg in failing)
+    np.testing.assert_allclose(tr.samples[-1, :2], ZIGZAG[-1], atol=1e-6)
+    one = T.plan_trajectory(ZIGZAG, 250.0, v, bank, None, spacing_m=2.0, ode_phases=1)
+    assert any(leg.kind is T.LegKind.ODE and len(leg.path.banks_rad) == 1 for leg in one.legs)
+
+
 # ------------------------------------------------------------------------- conditions
 
 def test_eq_4_2_4_switch_is_stricter_for_same_direction_corners() -> None:

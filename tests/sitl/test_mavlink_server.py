@@ -10,6 +10,7 @@ import math
 import os
 import time
 from collections.abc import Callable
+from dataclasses import replace as replace_item
 from pathlib import Path
 from typing import Any
 
@@ -484,3 +485,34 @@ def test_a_companion_on_the_autopilots_system_id_is_served(tmp_path: Path) -> No
         assert ack.type == 0 and ack.target_component == 191 and r.core.mission.count == 2
     finally:
         r.close()
+
+
+# --- the kinematic core the server tests fly -------------------------------------------------
+def test_simple_core_turns_no_faster_than_its_bank_limit_at_cruise_speed() -> None:
+    core = SimpleCore(HOME, roll_limit_deg=30.0)
+    assert core.reposition(HOME.lat_deg - 0.02, HOME.lon_deg, HOME.alt_amsl_m + 100.0)
+    rates = []
+    for _ in range(500):
+        core.step(0.02)
+        rates.append(abs(core.snapshot().yawspeed_radps))
+    limit = 9.80665 * math.tan(math.radians(30.0)) / 36.0  # g·tanφ/V
+    assert max(rates) == pytest.approx(limit, rel=1e-6), "the U-turn south uses the full bank"
+    snap = core.snapshot()
+    assert math.hypot(snap.vn_mps, snap.ve_mps) == pytest.approx(36.0)
+    assert math.degrees(snap.roll_rad) <= 30.0 + 1e-6
+
+
+def test_simple_core_flies_the_mission_in_auto_then_returns_home() -> None:
+    core = SimpleCore(HOME)
+    store = core.mission
+    for i, north in enumerate((600.0, 1200.0), start=1):
+        lat = HOME.lat_deg + math.degrees(north / 6_378_137.0)
+        store.append(replace_item(store.items[0], seq=i, frame=6, x=round(lat * 1e7), z=120.0))
+    assert core.set_mode(PlaneMode.AUTO) and store.current == 1
+    for _ in range(3000):
+        core.step(0.05)
+        if core.mode is PlaneMode.RTL:
+            break
+    assert store.reached_since(0) == (1, 2) and store.complete
+    assert core.mode is PlaneMode.RTL, "ArduPlane goes home when the mission completes"
+    assert core.snapshot().alt_amsl_m == pytest.approx(HOME.alt_amsl_m + 120.0, abs=1.0)

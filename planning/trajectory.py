@@ -357,8 +357,9 @@ class OnConditionFailure(enum.Enum):
       fallback. The source has only the four CSC words, and LSR/RSL do not exist where
       eq. 4.2.4 fails, hence its bridges.
     - DUBINS: the shortest of all six words (with CCC a Dubins path always exists), the ODE
-      bridges as fallback. On the real-DEM routes of the tests this gave 2–4 % shorter
-      trajectories than the bridges (docs/trajectories.md).
+      bridges as fallback. On the real-DEM test routes it was as long as one-phase
+      bridges (which mostly fall back to Dubins anyway) and 2–4 % shorter than two-phase
+      ones (docs/trajectories.md).
     """
 
     ODE_BRIDGE = "ode_bridge"
@@ -532,7 +533,7 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
                     start_heading_rad: float | None = None, spacing_m: float = 5.0,
                     condition: LegCondition = LegCondition.LEG_FOLLOWING,
                     correct_legs: bool = True, n_banks: int | None = None,
-                    ode_phases: int = 2,
+                    ode_phases: int = 1,
                     bridge_tolerance_m: float | None = None,
                     on_failure: OnConditionFailure = OnConditionFailure.ODE_BRIDGE
                     ) -> Trajectory:
@@ -548,9 +549,9 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
     is accepted only if it ends within `bridge_tolerance_m` (default 2R, a turn diameter) of
     its goal pose in the Algorithm 5 metric; the next leg's Dubins path closes that gap.
 
-    `ode_phases=2` (default, our extension) lets a bridge hold two banks in turn, which
-    lands it ~10× closer to its goal pose than the source's one constant bank
-    (`ode_phases=1`); see `ode_bridge_candidates`.
+    `ode_phases=1` (default) is the source's one constant bank per bridge; `ode_phases=2`
+    (our extension) holds two banks in turn, landing ~10× closer to the goal pose, so more
+    bridges are accepted, but the trajectories came out longer (docs/trajectories.md).
 
     `on_failure=OnConditionFailure.DUBINS` flies the shortest Dubins word instead of a
     bridge where the condition fails (bridges become the fallback).

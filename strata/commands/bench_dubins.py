@@ -5,7 +5,8 @@ our `shortest_length_m` (length only) and OMPL 2.0.1's `DubinsStateSpace.distanc
 from Python on pre-allocated states — and the batched throughput of our vectorised
 `shortest_batch` against a Python loop over OMPL's `distance` (OMPL has no batch call).
 Every run also checks that the two agree on the lengths and reports the worst relative
-difference. Ratios are ours ÷ OMPL's speed (> 1: ours is faster).
+difference. Ratios are ours ÷ OMPL's speed (> 1: ours is faster). A last section compares
+Algorithm 5 ODE bridges with one bank (the source) and two bank phases (our extension).
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
                    help="turn radius in metres (default 110, V=25 m/s at 30° bank)")
     p.add_argument("--spread", type=float, default=2000.0,
                    help="poses drawn in a square of this half-width, metres (default 2000)")
+    p.add_argument("--bridges", type=int, default=20,
+                   help="random pose pairs for the Algorithm 5 bridge comparison, one vs two "
+                        "bank phases (default 20; 0 skips it)")
     p.add_argument("--seed", type=int, default=1, help="RNG seed (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run)
@@ -42,6 +46,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 def _check_args(args: argparse.Namespace) -> None:
     from strata.errors import UserError
 
+    if args.bridges < 0:
+        raise UserError(f"--bridges must be ≥ 0, got {args.bridges}")
     for name in ("pairs", "single", "ompl_pairs"):
         if getattr(args, name) < 1:
             raise UserError(f"--{name.replace('_', '-')} must be ≥ 1, got {getattr(args, name)}")
@@ -122,6 +128,31 @@ def measure(pairs: int, single: int, ompl_pairs: int, radius_m: float, spread_m:
     return report
 
 
+def measure_bridges(n: int, radius_m: float, seed: int) -> dict[str, Any]:
+    """Algorithm 5 bridges between random pose pairs within ±3R: end gap (in R) and time per
+    call, one constant bank (the source) vs two bank phases (our extension)."""
+    import numpy as np
+
+    from planning.trajectory import G_MPS2, ode_bridge_candidates
+
+    airspeed = 25.0
+    bank = math.atan(airspeed ** 2 / (G_MPS2 * radius_m))  # eq. 3.2.4 solved for the bank
+    rng = np.random.default_rng(seed + 1)
+    out: dict[str, Any] = {"bridge_pairs": n}
+    goals = [(float(rng.uniform(-3, 3) * radius_m), float(rng.uniform(-3, 3) * radius_m),
+              float(rng.uniform(-math.pi, math.pi))) for _ in range(n)]
+    for phases in (1, 2):
+        gaps = []
+        t0 = time.perf_counter()
+        for goal in goals:
+            best = ode_bridge_candidates((0.0, 0.0, 0.0), goal, airspeed, bank, phases=phases)
+            gaps.append(best[0].distance_to_goal / radius_m)
+        out[f"bridge{phases}_ms"] = (time.perf_counter() - t0) / n * 1e3
+        out[f"bridge{phases}_gap_median_r"] = float(np.median(gaps))
+        out[f"bridge{phases}_gap_p90_r"] = float(np.percentile(gaps, 90))
+    return out
+
+
 def format_report(r: dict[str, Any]) -> str:
     lines = [f"Dubins shortest paths, R = {r['radius_m']:g} m, poses in ±{r['spread_m']:g} m, "
              f"seed {r['seed']}",
@@ -141,6 +172,13 @@ def format_report(r: dict[str, Any]) -> str:
                      f"{r['max_rel_length_diff']:.2e} ({r['pairs_over_1e-6']} pairs > 1e-6)")
     else:
         lines.append(f"  OMPL: {r['ompl']}")
+    if r.get("bridge_pairs"):
+        lines.append(f"  Algorithm 5 bridges ({r['bridge_pairs']} goals within ±3R; end gap "
+                     "in the metric √(Δx²+Δy²+(RΔψ)²), in R)")
+        for k, label in ((1, "one bank (source)"), (2, "two banks (ours)")):
+            med, p90 = r[f"bridge{k}_gap_median_r"], r[f"bridge{k}_gap_p90_r"]
+            lines.append(f"                 {label:18s} gap median {med:.3f} R, p90 {p90:.3f} R,"
+                         f" {r[f'bridge{k}_ms']:.1f} ms/call")
     return "\n".join(lines)
 
 
@@ -148,5 +186,7 @@ def _run(args: argparse.Namespace) -> int:
     _check_args(args)
     report = measure(args.pairs, args.single, args.ompl_pairs, args.radius, args.spread,
                      args.seed)
+    if args.bridges:
+        report.update(measure_bridges(args.bridges, args.radius, args.seed))
     print(json.dumps(report) if args.json else format_report(report))
     return 0

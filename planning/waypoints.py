@@ -26,13 +26,14 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 
 from planning.collision import CollisionWorld
-from planning.routes import CellRoute, RouteGraph, TransitionKind, locate_cells
+from planning.protocols import Clock, CollisionChecker
+from planning.routes import CellRoute, DfsResult, RouteGraph, TransitionKind, locate_cells
 from sta_maps.model import StaMap
 
 
@@ -87,6 +88,17 @@ class PathMetrics:
 class RankBy(enum.Enum):
     LENGTH = "length"
     SAFETY = "safety"  # least overlap area, then largest clearance, then shortest
+
+
+@dataclass(frozen=True)
+class DfsLimits:
+    """Use the seed's DFS listing instead of Yen, bounded; each query's `DfsResult` is
+    appended to `results` (so a caller can report how far the listing got)."""
+
+    max_paths: int = 10_000
+    time_limit_s: float = 1.0
+    clock: Clock | None = None
+    results: list[DfsResult] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -159,7 +171,7 @@ def _runs(wp: Waypoints) -> list[tuple[int, int]]:
     return [(cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1)]
 
 
-def simplify_visibility(wp: Waypoints, world: CollisionWorld) -> Waypoints:
+def simplify_visibility(wp: Waypoints, world: CollisionChecker) -> Waypoints:
     """Collision-checked Algorithm 4 (module docstring): farthest free jump per kept point."""
     if len(wp) <= 2:
         return wp
@@ -234,8 +246,15 @@ def route_options(sta_map: StaMap, world: CollisionWorld, start_xy: Sequence[flo
                   goal_xy: Sequence[float], alt_amsl_m: float, *, k: int = 5,
                   rank_by: RankBy = RankBy.LENGTH, graph: RouteGraph | None = None,
                   simplify: str = "visibility", exclude_cells: Sequence[int] = (),
-                  exclude_portals: Sequence[int] = ()) -> tuple[RouteOption, ...]:
+                  exclude_portals: Sequence[int] = (), dfs: DfsLimits | None = None,
+                  simplify_world: CollisionWorld | None = None) -> tuple[RouteOption, ...]:
     """Ranked alternatives from `start_xy` to `goal_xy` at `alt_amsl_m` (its layer).
+
+    The cell routes are the k shortest simple paths (Yen), or with `dfs` the seed's DFS
+    listing bounded by `dfs` (the k cheapest of what it listed are kept; `dfs.result` of
+    the listing is appended to `dfs.results`). `simplify_world` (default `world`) judges
+    the shortcuts of the visibility simplification: a world with a larger radius keeps the
+    simplified legs that much farther from the obstacles than the map's inflation.
 
     Raises `EndpointError` naming the altitude, or which point is outside the map or not
     free; returns an empty tuple when no route exists."""
@@ -260,14 +279,21 @@ def route_options(sta_map: StaMap, world: CollisionWorld, start_xy: Sequence[flo
                                 f"obstacle of layer {layer} (or its safety margin)", name,
                                 where)
     g = graph if graph is not None else RouteGraph(sta_map, [layer])
-    routes = g.k_shortest(int(cells[0]), int(cells[1]), k, exclude_cells=exclude_cells,
-                          exclude_portals=exclude_portals)
+    if dfs is None:
+        routes = g.k_shortest(int(cells[0]), int(cells[1]), k, exclude_cells=exclude_cells,
+                              exclude_portals=exclude_portals)
+    else:
+        res = g.all_simple_paths(int(cells[0]), int(cells[1]), max_paths=dfs.max_paths,
+                                 time_limit_s=dfs.time_limit_s, clock=dfs.clock,
+                                 exclude_cells=exclude_cells, exclude_portals=exclude_portals)
+        dfs.results.append(res)
+        routes = tuple(sorted(res.routes, key=lambda r: r.cost_m)[:k])
     alts = layer_altitudes(sta_map, alt_amsl_m, layer)
     options = []
     for route in routes:
         raw = route_waypoints(sta_map, route, alts, start_xy=pts[0], goal_xy=pts[1], graph=g)
         if simplify == "visibility":
-            wp = simplify_visibility(raw, world)
+            wp = simplify_visibility(raw, simplify_world or world)
         elif simplify == "seed":
             wp = simplify_seed(raw)
         elif simplify == "none":

@@ -56,6 +56,15 @@ def _common(p: argparse.ArgumentParser) -> None:
                    default="visibility",
                    help="Algorithm 4 variant: collision-checked (default), the seed's "
                         "x-direction rule, or none")
+    p.add_argument("--method", choices=["yen", "dfs"], default="yen",
+                   help="k shortest simple paths (default) or the seed's DFS listing of all "
+                        "simple paths, bounded by --dfs-max-paths and --dfs-time")
+    p.add_argument("--dfs-max-paths", type=int, default=10_000)
+    p.add_argument("--dfs-time", type=float, default=2.0, metavar="S",
+                   help="DFS time limit, seconds (default 2)")
+    p.add_argument("--margin", type=float, default=0.0, metavar="M",
+                   help="keep simplified legs this much farther from the obstacles than "
+                        "the map's safety radius (m, default 0)")
     p.add_argument("--max-climb", type=float, default=6.0, metavar="DEG",
                    help="max flight-path angle for a layer change (climb cone), degrees")
     p.add_argument("--no-layer-change", action="store_true",
@@ -113,15 +122,29 @@ def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[st
         raise UserError(f"--max-climb {args.max_climb}: must be in (0, 45) degrees")
     if not math.isfinite(args.alt):
         raise UserError(f"--alt {args.alt}: must be a finite altitude in metres AMSL")
+    if not (math.isfinite(args.margin) and args.margin >= 0):
+        raise UserError(f"--margin {args.margin}: must be ≥ 0 metres")
     sta = load_map(args.map)
     world = CollisionWorld.from_map(sta)
+    shortcut_world = (CollisionWorld.from_map(sta, world.radius_m + args.margin)
+                      if args.margin > 0 else world)
     (slat, slon), (glat, glon) = args.start, args.goal
     xs, ys = sta.frame.from_lonlat(np.array([slon, glon]), np.array([slat, glat]))
     start_xy, goal_xy = (float(xs[0]), float(ys[0])), (float(xs[1]), float(ys[1]))
     rank = RankBy(args.rank)
+    dfs = None
+    if args.method == "dfs":
+        import time
+
+        from planning.waypoints import DfsLimits
+
+        if args.dfs_max_paths < 1 or not (math.isfinite(args.dfs_time) and args.dfs_time > 0):
+            raise UserError("--dfs-max-paths must be ≥ 1 and --dfs-time > 0")
+        dfs = DfsLimits(args.dfs_max_paths, args.dfs_time, time.monotonic)
     try:
         options = list(route_options(sta, world, start_xy, goal_xy, args.alt, k=args.k,
-                                     rank_by=rank, simplify=args.simplify))
+                                     rank_by=rank, simplify=args.simplify, dfs=dfs,
+                                     simplify_world=shortcut_world))
     except EndpointError as exc:
         ll = {"start": f"{slat:.6f},{slon:.6f}", "goal": f"{glat:.6f},{glon:.6f}"}
         msg = str(exc)
@@ -135,14 +158,20 @@ def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[st
         cone = ClimbCone(args.airspeed, math.radians(args.max_climb))
         graph = RouteGraph(sta, cone=cone, world=world)
         options = list(route_options(sta, world, start_xy, goal_xy, args.alt, k=args.k,
-                                     rank_by=rank, simplify=args.simplify, graph=graph))
+                                     rank_by=rank, simplify=args.simplify, graph=graph,
+                                     dfs=dfs, simplify_world=shortcut_world))
         changed = bool(options)
     if not options:
         hint = "" if args.no_layer_change else " nor through other layers"
         raise NoRouteError(f"{args.map}: no route from {slat:.6f},{slon:.6f} to "
                            f"{glat:.6f},{glon:.6f} on layer {layer} at {args.alt:g} m AMSL"
                            f"{hint}")
-    ctx = {"start_xy": start_xy, "goal_xy": goal_xy, "layer": layer, "layer_change": changed}
+    ctx: dict[str, Any] = {"start_xy": start_xy, "goal_xy": goal_xy, "layer": layer,
+                           "layer_change": changed}
+    if dfs is not None and dfs.results:
+        last = dfs.results[-1]
+        ctx["dfs"] = {"status": last.status.value, "paths": len(last.routes),
+                      "expanded": last.expanded, "elapsed_s": round(last.elapsed_s, 4)}
     return sta, world, options, ctx
 
 
@@ -223,8 +252,13 @@ def _route(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"map": str(args.map), "alt_amsl_m": args.alt, "layer": ctx["layer"],
                           "layer_change": ctx["layer_change"], "rank_by": args.rank,
-                          "routes": out}, indent=2))
+                          "method": args.method, "dfs": ctx.get("dfs"), "routes": out},
+                         indent=2))
         return 0
+    if "dfs" in ctx:
+        d = ctx["dfs"]
+        print(f"DFS listing: {d['paths']} simple paths ({d['status']}) in "
+              f"{d['elapsed_s']:.3f} s, {d['expanded']} expansions; best {args.k} kept")
     print(f"{len(out)} route(s) on layer {ctx['layer']} at {args.alt:g} m AMSL, ranked by "
           f"{args.rank}" + (" (through other layers)" if ctx["layer_change"] else ""))
     for o in out:

@@ -250,3 +250,21 @@ def test_mission_with_layer_changes_climbs_within_the_cone(
     assert world.points_free(np.column_stack([x, y, z])).all()
     m = read_mission(tmp_path / "m.waypoints")
     assert {it.alt_m for it in m.items} == {1150.0, 1450.0}
+
+
+def test_route_by_dfs_listing_and_with_a_margin(two_hills: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["route", str(two_hills), "--from", _ll(-2500, 0), "--to", _ll(2500, 0), "--alt",
+            "1150", "--k", "3", "--json"]
+    code, out, err = _run(capsys, *base)
+    yen = json.loads(out)
+    code, out, err = _run(capsys, *base, "--method", "dfs")
+    assert code == 0, err
+    dfs = json.loads(out)
+    assert dfs["dfs"]["status"] == "complete" and dfs["dfs"]["paths"] >= len(dfs["routes"])
+    assert [r["cell_route_cost_m"] for r in dfs["routes"]] == \
+        [r["cell_route_cost_m"] for r in yen["routes"]]
+    code, out, err = _run(capsys, *base, "--margin", "60")
+    assert code == 0 and json.loads(out)["routes"], err
+    code, _, err = _run(capsys, *base, "--margin", "-1")
+    assert code == 2 and "--margin -1" in err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -145,3 +146,19 @@ def test_layer_change_waypoints_climb_from_a_centroid_to_the_cone_end() -> None:
         assert run == pytest.approx(100.0 / math.tan(math.radians(30)))
     assert wp.xyz[:, 2].max() == 250.0 and wp.xyz[0, 2] == wp.xyz[-1, 2] == 150.0
     assert world.path_free(wp.xyz)[0]
+
+
+def test_shortcuts_respect_the_simplification_world_margin() -> None:
+    sta = two_box_map()
+    world = _world(sta)
+    wide = CollisionWorld.from_map(sta, 20.0 + 40.0)
+    opts = route_options(sta, world, (50, 300), (950, 300), 150.0, k=4, simplify_world=wide)
+    tight = route_options(sta, world, (50, 300), (950, 300), 150.0, k=4)
+    assert sum(len(o.waypoints) for o in opts) >= sum(len(o.waypoints) for o in tight)
+    for o in opts:
+        raw = [tuple(p) for p in o.raw.xyz]
+        idx = [raw.index(tuple(p)) for p in o.waypoints.xyz]
+        assert idx == sorted(idx)
+        for i, j in itertools.pairwise(idx):
+            if j > i + 1:  # a shortcut: free in the wider world
+                assert wide.segments_free(o.raw.xyz[i:i + 1], o.raw.xyz[j:j + 1])[0]

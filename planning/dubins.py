@@ -163,26 +163,27 @@ class Arc:
 Primitive = Line | Arc
 
 
-def _arc_from_pose(x: float, y: float, psi: float, radius_m: float, direction: int,
-                   sweep_rad: float) -> Arc:
-    # Centre is one radius to the left (direction +1) or right (−1) of the heading.
-    cx = x - direction * radius_m * math.sin(psi)
-    cy = y + direction * radius_m * math.cos(psi)
-    return Arc(cx, cy, radius_m, direction, psi - direction * math.pi / 2.0, sweep_rad)
-
-
 def _chain(start: tuple[float, float, float], turns: Sequence[int],
            lengths_m: Sequence[float], radii_m: Sequence[float]) -> tuple[Primitive, ...]:
+    # Inlined geometry (this is most of a scalar query's cost): an arc's centre is one radius
+    # to the turn's side of the heading, and its end lies at polar angle ψ_end − turn·π/2.
     x, y, psi = start
     prims: list[Primitive] = []
     for turn, length, radius in zip(turns, lengths_m, radii_m, strict=True):
-        prim: Primitive
+        length = float(length)
         if turn == 0:
-            prim = Line(x, y, psi, float(length))
+            prims.append(Line(x, y, psi, length))
+            x += math.cos(psi) * length
+            y += math.sin(psi) * length
         else:
-            prim = _arc_from_pose(x, y, psi, float(radius), turn, float(length) / radius)
-        prims.append(prim)
-        x, y, psi = prim.end_pose
+            r = float(radius)
+            sweep = length / r
+            cx = x - turn * r * math.sin(psi)
+            cy = y + turn * r * math.cos(psi)
+            prims.append(Arc(cx, cy, r, turn, psi - turn * (math.pi / 2.0), sweep))
+            psi += turn * sweep
+            x = cx + turn * r * math.sin(psi)
+            y = cy - turn * r * math.cos(psi)
     return tuple(prims)
 
 

@@ -280,16 +280,18 @@ def nominal_load(seconds: float = 10.0, rate_hz: float = 50.0,
 
     sta_map = None
     if sta_map_path:
-        import sta_maps
+        from sta_maps.io import load
 
-        sta_map = sta_maps.load(sta_map_path)
+        sta_map = load(sta_map_path)
     with tempfile.TemporaryDirectory() as tmp, \
             SitlProcess(rate_hz=rate_hz, position_hz=rate_hz, duration_s=seconds + 30) as sitl:
         port = free_udp_port()
         cfg = replace(DaemonConfig(), mavlink=MavlinkConfig(
             connect=sitl.connect, position_hz=rate_hz, attitude_hz=rate_hz),
             logs=LogsConfig(dir=tmp), zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",)))
-        d = Daemon(cfg, sta_map=sta_map)
+        from daemon.planner_adapter import planner_for
+
+        d = Daemon(cfg, planner=planner_for(sta_map, cfg), sta_map=sta_map)
         stop = threading.Event()
         th = threading.Thread(target=d.run, args=(stop,), name="bench-daemon")
         th.start()

@@ -68,9 +68,9 @@ def run(args: argparse.Namespace) -> int:
 
     sta_map = None
     if cfg.map.path:
-        import sta_maps
+        from sta_maps.io import load
 
-        sta_map = sta_maps.load(cfg.map.path)
+        sta_map = load(cfg.map.path)
     daemon = Daemon(cfg, planner=planner_for(sta_map, cfg), sta_map=sta_map)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -29,12 +29,12 @@ pytestmark = pytest.mark.network
 
 
 def _map(domain=(-2000.0, -1000.0, 2000.0, 14000.0)):
-    import sta_maps
+    from sta_maps.builder import build_from_polygons
     from sta_maps.terrain import Frame
 
     hills = shapely.union_all([shapely.box(800, 2000, 1500, 3000),
                                shapely.box(-1600, 5000, -700, 6500)])
-    return sta_maps.build_from_polygons(domain, [(550.0, 750.0, hills)], 50.0,
+    return build_from_polygons(domain, [(550.0, 750.0, hills)], 50.0,
                                         Frame.at(HOME[0], HOME[1]))
 
 

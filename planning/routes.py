@@ -190,15 +190,26 @@ class RouteGraph:
 
     `layers` None means every layer. Without `cone` no link edges are made (routes stay in
     their layer); with it, a link is usable in a direction when the cone from the departure
-    cell's centroid at its layer's middle altitude to the target layer's middle altitude is
-    flyable (checked against `world` when given). A link edge costs the 3-D distance between
-    the centroids at those altitudes (at least the cone's run) plus `layer_change_cost_m`.
+    cell's centroid at its layer's cruise altitude to the target layer's cruise altitude is
+    flyable (checked against `world` when given). Cruise altitudes come from
+    `alt_by_layer` (m AMSL; a layer missing there flies at its middle); they must be the
+    altitudes the waypoints will use, or the climbs would be steeper than checked. A link
+    edge costs the 3-D distance between the centroids at those altitudes (at least the
+    cone's run) plus `layer_change_cost_m`.
     """
 
     def __init__(self, sta_map: StaMap, layers: Iterable[int] | None = None, *,
                  cone: ClimbCone | None = None, world: CollisionChecker | None = None,
-                 layer_change_cost_m: float = 0.0) -> None:
+                 layer_change_cost_m: float = 0.0,
+                 alt_by_layer: dict[int, float] | None = None) -> None:
         self.map = sta_map
+        self.alt_by_layer = {k: _layer_mid_alt(sta_map, k) for k in range(len(sta_map.layers))}
+        for k, z in (alt_by_layer or {}).items():
+            la = sta_map.layers[k]
+            if not la.z_lo_m <= z <= la.z_hi_m:
+                raise ValueError(f"cruise altitude {z} m for layer {k} is outside "
+                                 f"[{la.z_lo_m}, {la.z_hi_m}]")
+            self.alt_by_layer[k] = float(z)
         chosen = sorted(set(range(len(sta_map.layers)) if layers is None else layers))
         for k in chosen:
             if not 0 <= k < len(sta_map.layers):
@@ -273,8 +284,8 @@ class RouteGraph:
             if self._local[lo_c] < 0 or self._local[hi_c] < 0:
                 continue
             for a, b in ((lo_c, hi_c), (hi_c, lo_c)):
-                za = _layer_mid_alt(m, int(m.cell_layer[a]))
-                zb = _layer_mid_alt(m, int(m.cell_layer[b]))
+                za = self.alt_by_layer[int(m.cell_layer[a])]
+                zb = self.alt_by_layer[int(m.cell_layer[b])]
                 start = (*m.cell_centroid[a], za)
                 chk = climb_cone_check(cone, start, zb, m.cell_geom[b], world)
                 self.climb_checks[(a, b)] = chk

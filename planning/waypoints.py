@@ -289,6 +289,10 @@ def route_options(sta_map: StaMap, world: CollisionWorld, start_xy: Sequence[flo
         dfs.results.append(res)
         routes = tuple(sorted(res.routes, key=lambda r: r.cost_m)[:k])
     alts = layer_altitudes(sta_map, alt_amsl_m, layer)
+    if graph is not None and graph.climb_checks and graph.alt_by_layer[layer] != alts[layer]:
+        raise ValueError(f"the route graph's climbs were checked from "
+                         f"{graph.alt_by_layer[layer]} m on layer {layer}, the route flies at "
+                         f"{alt_amsl_m} m: build it with alt_by_layer=layer_altitudes(...)")
     options = []
     for route in routes:
         raw = route_waypoints(sta_map, route, alts, start_xy=pts[0], goal_xy=pts[1], graph=g)

@@ -111,7 +111,7 @@ def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[st
 
     from planning.collision import CollisionWorld
     from planning.routes import ClimbCone, RouteGraph
-    from planning.waypoints import EndpointError, RankBy, route_options
+    from planning.waypoints import EndpointError, RankBy, layer_altitudes, route_options
     from sta_maps.io import load as load_map
 
     if args.k < 1 or args.k > 100:
@@ -156,7 +156,8 @@ def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[st
     changed = False
     if not options and not args.no_layer_change and len(sta.layers) > 1:
         cone = ClimbCone(args.airspeed, math.radians(args.max_climb))
-        graph = RouteGraph(sta, cone=cone, world=world)
+        graph = RouteGraph(sta, cone=cone, world=world,
+                           alt_by_layer=layer_altitudes(sta, args.alt, layer))
         options = list(route_options(sta, world, start_xy, goal_xy, args.alt, k=args.k,
                                      rank_by=rank, simplify=args.simplify, graph=graph,
                                      dfs=dfs, simplify_world=shortcut_world))

@@ -225,11 +225,12 @@ def test_plot_overlays_are_written(two_hills: Path, tmp_path: Path,
     assert code == 2 and "must be a .png" in err
 
 
+@pytest.mark.parametrize("alt", [1150.0, 1010.0])
 def test_mission_with_layer_changes_climbs_within_the_cone(
-        walled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        walled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], alt: float) -> None:
     traj = tmp_path / "t.geojson"
     code, out, err = _run(capsys, "mission", str(walled), "--from", _ll(-2500, 0), "--to",
-                          _ll(2500, 0), "--alt", "1150", "--airspeed", "22", "--max-bank",
+                          _ll(2500, 0), "--alt", str(alt), "--airspeed", "22", "--max-bank",
                           "35", "--max-climb", "15", "-o", str(tmp_path / "m.waypoints"),
                           "--trajectory", str(traj), "--json")
     assert code == 0, err
@@ -237,7 +238,7 @@ def test_mission_with_layer_changes_climbs_within_the_cone(
     coords = np.array(json.loads(traj.read_text())["features"][0]["geometry"]["coordinates"])
     x, y = FRAME.from_lonlat(coords[:, 0], coords[:, 1])
     z = coords[:, 2]
-    assert z.min() == pytest.approx(1150.0) and z.max() == pytest.approx(1450.0)
+    assert z.min() == pytest.approx(alt) and z.max() == pytest.approx(1450.0)
     run = np.hypot(np.diff(x), np.diff(y))
     climb = np.abs(np.diff(z))
     moving = run > 1e-6
@@ -249,7 +250,7 @@ def test_mission_with_layer_changes_climbs_within_the_cone(
     world = CollisionWorld.from_map(load(walled))
     assert world.points_free(np.column_stack([x, y, z])).all()
     m = read_mission(tmp_path / "m.waypoints")
-    assert {it.alt_m for it in m.items} == {1150.0, 1450.0}
+    assert {it.alt_m for it in m.items} == {alt, 1450.0}
 
 
 def test_route_by_dfs_listing_and_with_a_margin(two_hills: Path,

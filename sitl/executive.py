@@ -471,7 +471,8 @@ class Simulation:
         if due_obs:
             self._next_sensor_s = t + 1.0 / cfg.sensor_rate_hz
             found += sense_obstacles(pose, self.obstacles, self._surfaces, cfg.sheet, cfg.noise,
-                                     self._rng, max_points_per_obstacle=cfg.max_points_per_obstacle)
+                                     self._rng, max_points_per_obstacle=cfg.max_points_per_obstacle,
+                                     terrain=self.terrain)
         if due_ter:
             self._next_terrain_s = t + 1.0 / cfg.terrain_scan_rate_hz
             assert self.terrain is not None

@@ -406,6 +406,15 @@ class Guidance:
         r = requested_m if requested_m and requested_m > 0 else self.params.loiter_radius_m
         return max(r, 1.1 * self.airframe.min_turn_radius_m(airspeed_mps))
 
+    def flown_loiter_radius_m(self, state: AircraftState, requested_m: float | None = None
+                              ) -> float:
+        """The circle actually flown now: sized for the highest ground speed on it, airspeed
+        + wind (estimated from the air and ground velocities, as the autopilot's EKF does)."""
+        vh = state.airspeed_mps * math.cos(state.flight_path_rad)
+        wind = math.hypot(state.vel_east_mps - vh * math.sin(state.heading_rad),
+                          state.vel_north_mps - vh * math.cos(state.heading_rad))
+        return self.loiter_radius_m(requested_m, state.airspeed_mps + wind)
+
     def _loiter_at(self, state: AircraftState, centre: _Target, reached: int | None,
                    request: PlaneMode | None, radius_m: float | None = None,
                    direction: int = 1) -> GuidanceOutput:
@@ -414,12 +423,7 @@ class Guidance:
         vn, ve = state.vel_north_mps, state.vel_east_mps
         gs = max(math.hypot(vn, ve), 0.1)
         p = self.params
-        # The highest ground speed on the circle is airspeed + wind (wind estimated from the
-        # air and ground velocities, as the autopilot's EKF would): size the circle for it.
-        vh = state.airspeed_mps * math.cos(state.flight_path_rad)
-        wind = math.hypot(ve - vh * math.sin(state.heading_rad),
-                          vn - vh * math.cos(state.heading_rad))
-        radius = self.loiter_radius_m(radius_m, state.airspeed_mps + wind)
+        radius = self.flown_loiter_radius_m(state, radius_m)
         omega = 2.0 * math.pi / p.l1_period_s
         kx, kv = omega * omega, 2.0 * p.l1_damping * omega
         k_l1 = 4.0 * p.l1_damping ** 2

@@ -5,8 +5,9 @@ Detection sheet (dissertation V-3-6, Figure 56): a 210° field of view centred o
 from the heading, elevation from the horizontal, as on a gimballed radar), so a banked turn
 does not sweep it into the ground. Inside it the sensor reports, per hidden obstacle, the
 obstacle's closest surface point and up to `max_points_per_obstacle` more wall points that
-face the aircraft (each obstacle is its own occluder; obstacles do not hide one another), and
-optionally terrain points where a fan of rays first meets the raw DEM. Points are encoded as
+face the aircraft (each obstacle is its own occluder; obstacles do not hide one another;
+points behind the raw terrain are hidden when the terrain is given), and optionally terrain
+points where a fan of rays first meets the raw DEM. Points are encoded as
 OBSTACLE_DISTANCE_3D records (`sitl.contacts.ObstacleContact`) in MAV_FRAME_BODY_FRD using
 the full attitude at the scan instant (the receiver rotates them back with ATTITUDE).
 `obstacle_id` is the obstacle's id (≥ 1); terrain points carry `TERRAIN_OBSTACLE_ID`.
@@ -29,6 +30,7 @@ from sitl.world import Intruder, LocalFrame, Obstacle, TerrainTruth
 
 NAUTICAL_MILE_M = 1852.0
 TERRAIN_OBSTACLE_ID = 0
+MAX_LOS_CHUNKS = 8
 
 
 @dataclass(frozen=True)
@@ -134,10 +136,49 @@ def _to_contacts(pose: OwnPose, rel_enu: np.ndarray, ids: np.ndarray, sheet: Det
                             sheet.range_m) for v, i in zip(frd, ids, strict=True)]
 
 
+def line_of_sight(pose: OwnPose, rel_enu: np.ndarray, terrain: TerrainTruth,
+                  step_m: float = 20.0) -> np.ndarray:
+    """Mask of relative ENU vectors (N, 3) whose sight line stays above the raw terrain
+    (sampled every `step_m`; unknown terrain does not block)."""
+    if len(rel_enu) == 0:
+        return np.zeros(0, bool)
+    rng = np.linalg.norm(rel_enu, axis=1)
+    n = max(2, math.ceil(float(rng.max()) / step_m))
+    f = (np.arange(1, n) / n)[None, :, None]  # interior samples only
+    pts = rel_enu[:, None, :] * f
+    x = pose.x_m + pts[..., 0]
+    y = pose.y_m + pts[..., 1]
+    z = pose.alt_amsl_m + pts[..., 2]
+    h = terrain.height_amsl_m(x.ravel(), y.ravel()).reshape(x.shape)
+    return ~np.any(np.nan_to_num(h, nan=-np.inf) > z, axis=1)
+
+
+def _nearest_visible(pose: OwnPose, rel_sorted: np.ndarray, terrain: TerrainTruth | None,
+                     count: int) -> list[np.ndarray]:
+    """The first `count` of the distance-sorted points that the terrain does not hide
+    (line of sight tested in chunks, nearest first; at most `MAX_LOS_CHUNKS` chunks, so a
+    wall hidden behind a ridge costs a bounded time)."""
+    if terrain is None:
+        return [rel_sorted[:count]]
+    out: list[np.ndarray] = []
+    found = 0
+    chunk = max(4 * count, 16)
+    for start in range(0, min(len(rel_sorted), MAX_LOS_CHUNKS * chunk), chunk):
+        block = rel_sorted[start:start + chunk]
+        vis = block[line_of_sight(pose, block, terrain)]
+        out.append(vis[:count - found])
+        found += len(out[-1])
+        if found >= count:
+            break
+    return out
+
+
 def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: SurfaceSamples,
                     sheet: DetectionSheet, noise: SensorNoise, rng: np.random.Generator,
-                    *, max_points_per_obstacle: int = 8) -> list[ObstacleContact]:
-    """Contacts with hidden obstacles inside the sheet (closest point first, per obstacle)."""
+                    *, max_points_per_obstacle: int = 8,
+                    terrain: TerrainTruth | None = None) -> list[ObstacleContact]:
+    """Contacts with hidden obstacles inside the sheet (closest point first, per obstacle);
+    with `terrain`, points hidden behind the terrain are not reported."""
     own = np.array([pose.x_m, pose.y_m, pose.alt_amsl_m])
     rels: list[np.ndarray] = []
     ids: list[int] = []
@@ -147,7 +188,10 @@ def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: Surf
             continue
         cx, cy, cz = obs.closest_point_m(*own)
         closest = np.array([[cx - own[0], cy - own[1], cz - own[2]]])
-        chosen = [closest] if in_sheet(pose, closest, sheet)[0] else []
+        chosen = []
+        if in_sheet(pose, closest, sheet)[0] and (
+                terrain is None or line_of_sight(pose, closest, terrain)[0]):
+            chosen.append(closest)
         if max_points_per_obstacle > 0:
             lo, hi = surfaces.spans[k]
             pts = surfaces.points[lo:hi]
@@ -158,15 +202,16 @@ def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: Surf
             rel = rel[facing]
             rel = rel[in_sheet(pose, rel, sheet)]
             if len(rel):
-                d = np.einsum("ij,ij->i", rel, rel)
-                chosen.append(rel[np.argsort(d, kind="stable")[:max_points_per_obstacle]])
+                rel = rel[np.argsort(np.einsum("ij,ij->i", rel, rel), kind="stable")]
+                chosen.extend(_nearest_visible(pose, rel, terrain, max_points_per_obstacle))
         if chosen:
             block = np.concatenate(chosen)
             rels.append(block)
             ids.extend([obs.obstacle_id] * len(block))
     if not rels:
         return []
-    return _to_contacts(pose, _noisy(np.concatenate(rels), noise, rng), np.asarray(ids), sheet)
+    rel_all, id_all = np.concatenate(rels), np.asarray(ids)
+    return _to_contacts(pose, _noisy(rel_all, noise, rng), id_all, sheet)
 
 
 def sense_terrain(pose: OwnPose, terrain: TerrainTruth, sheet: DetectionSheet,

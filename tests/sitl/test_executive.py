@@ -99,7 +99,7 @@ def test_autopilot_core_modes_arming_reposition(example: Path) -> None:
     assert sim.mode is PlaneMode.GUIDED
     sim.run(150.0)
     s = sim.state
-    r = sim.guidance.loiter_radius_m(None, s.airspeed_mps)
+    r = sim.guidance.flown_loiter_radius_m(s)
     assert math.hypot(s.x_m + 1500.0, s.y_m - 500.0) == pytest.approx(r, abs=15.0)
     assert s.alt_amsl_m == pytest.approx(1300.0, abs=3.0)
     assert not sim.reposition(95.0, 0.0, 100.0)
@@ -323,7 +323,7 @@ def test_mission_upload_and_reposition_over_mavlink_fly_the_aircraft(example: Pa
         assert sim.mode is PlaneMode.GUIDED
         sim.run(150.0)
         s = sim.state
-        r = sim.guidance.loiter_radius_m(None, s.airspeed_mps)
+        r = sim.guidance.flown_loiter_radius_m(s)
         assert math.hypot(s.x_m - 1000.0, s.y_m + 1000.0) == pytest.approx(r, abs=15.0)
         assert s.alt_amsl_m == pytest.approx(1250.0, abs=3.0)
     finally:

@@ -311,3 +311,46 @@ def test_terrain_contacts_lie_on_the_terrain(jacksboro: TerrainTruth) -> None:
         x, y, z = c.y_m, c.x_m, pose.alt_amsl_m - c.z_m
         assert z <= jacksboro.height_at(x, y) + 1e-6  # the ray's first sample under ground
         assert c.obstacle_id == 0 and c.range_m <= 926.0
+
+
+def _ridge_dem(path, frame: LocalFrame) -> None:  # type: ignore[no-untyped-def]
+    """A GeoTIFF (EPSG:4326, 0.0002° posts) with flat 100 m ground and a 400 m ridge running
+    north-south 500 m east of the frame origin."""
+    import rasterio
+    from rasterio.transform import from_origin
+
+    lat0, lon0 = frame.lat0_deg, frame.lon0_deg
+    n = 200
+    res = 0.0002
+    west, north = lon0 - n / 2 * res, lat0 + n / 2 * res
+    lon_c = west + (np.arange(n) + 0.5) * res
+    x_c, _ = frame.to_local(np.full(n, lat0), lon_c)
+    elev = np.where(np.abs(x_c - 500.0) < 40.0, 400.0, 100.0).astype(np.float32)
+    grid = np.tile(elev, (n, 1))
+    with rasterio.open(path, "w", driver="GTiff", width=n, height=n, count=1,
+                       dtype="float32", crs="EPSG:4326",
+                       transform=from_origin(west, north, res, res)) as ds:
+        ds.write(grid, 1)
+
+
+def test_terrain_hides_obstacles_behind_a_ridge(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    tif = tmp_path / "ridge.tif"
+    _ridge_dem(tif, FRAME)
+    tt = TerrainTruth(tif, FRAME)
+    assert tt.height_at(500.0, 0.0) == pytest.approx(400.0)
+    assert tt.height_at(0.0, 0.0) == pytest.approx(100.0)
+    behind = Obstacle("behind", 1, 100.0, 250.0, center_m=(800.0, 0.0), radius_m=20.0)
+    tall = Obstacle("tall", 2, 100.0, 700.0, center_m=(800.0, 200.0), radius_m=20.0)
+    pose = OwnPose(0.0, 0.0, 0.0, 350.0, 0.0, 0.0, math.radians(90.0))  # low, heading east
+    obstacles = (behind, tall)
+    surf = SurfaceSamples.build(obstacles)
+    blind = sense_obstacles(pose, obstacles, surf, DetectionSheet(), EXACT,
+                            np.random.default_rng(0))
+    seen = sense_obstacles(pose, obstacles, surf, DetectionSheet(), EXACT,
+                           np.random.default_rng(0), terrain=tt)
+    assert {c.obstacle_id for c in blind} == {1, 2}
+    assert {c.obstacle_id for c in seen} == {2}  # the tall one shows above the ridge
+    for c in seen:  # and only its part above the sight line over the ridge crest
+        up = -c.z_m
+        horiz = math.hypot(c.x_m, c.y_m)
+        assert up / horiz > (400.0 - 350.0) / 460.0 - 0.01  # above the crest's sight line

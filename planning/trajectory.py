@@ -18,7 +18,9 @@ Implements the dissertation's trajectory layer (A8):
   `LegCondition` for which one decides;
 - Algorithm 5 where the condition fails: eq. 5.2.1 (ẋ = V cos ψ, ẏ = V sin ψ,
   ψ̇ = g tan φ / V) integrated with a fixed-step RK4, vectorised over the achievable bank
-  angles, keeping the state closest to the goal pose (`ode_bridge`);
+  angles, keeping the state closest to the goal pose (`ode_bridge_candidates`; our
+  extension: two bank phases), or on request the shortest Dubins word instead
+  (`OnConditionFailure`);
 - `plan_trajectory`: the whole mission, every leg collision-checked with a
   `planning.protocols.CollisionChecker` (`segments_free` between consecutive samples)
   before the `Trajectory` is returned.

@@ -51,8 +51,8 @@ def _check_args(args: argparse.Namespace) -> None:
     for name in ("pairs", "single", "ompl_pairs"):
         if getattr(args, name) < 1:
             raise UserError(f"--{name.replace('_', '-')} must be ≥ 1, got {getattr(args, name)}")
-    if not (math.isfinite(args.radius) and args.radius > 0):
-        raise UserError(f"--radius must be a positive number of metres, got {args.radius}")
+    if not (math.isfinite(args.radius) and 0 < args.radius <= 5000):
+        raise UserError(f"--radius must be in (0, 5000] metres, got {args.radius}")
     if not (math.isfinite(args.spread) and args.spread > 0):
         raise UserError(f"--spread must be a positive number of metres, got {args.spread}")
 
@@ -135,8 +135,8 @@ def measure_bridges(n: int, radius_m: float, seed: int) -> dict[str, Any]:
 
     from planning.trajectory import G_MPS2, ode_bridge_candidates
 
-    airspeed = 25.0
-    bank = math.atan(airspeed ** 2 / (G_MPS2 * radius_m))  # eq. 3.2.4 solved for the bank
+    bank = math.radians(30.0)
+    airspeed = math.sqrt(radius_m * G_MPS2 * math.tan(bank))  # eq. 3.2.4 solved for V
     rng = np.random.default_rng(seed + 1)
     out: dict[str, Any] = {"bridge_pairs": n}
     goals = [(float(rng.uniform(-3, 3) * radius_m), float(rng.uniform(-3, 3) * radius_m),

@@ -37,6 +37,7 @@ class PlannerRun:
     collisions: int = 0  # extension attempts refused by the world
     forest_order: np.ndarray | None = None  # (M,) sample count when each node was added
     detail: str = ""
+    path_alt_m: np.ndarray | None = None  # (N,) altitude of each path sample (layer changes)
 
     @property
     def success(self) -> bool:

@@ -46,7 +46,7 @@ import numpy as np
 from planning.ddrrt.budget import BudgetBase, SdrBudget, compute_sdr_budget
 from planning.ddrrt.pdr import AdaptiveBias, BiasRule, CorruptionPolicy, WaypointSequence
 from planning.ddrrt.queries import LayerQueries
-from planning.ddrrt.routing import LayerChange, MapRouter, Router, Transition
+from planning.ddrrt.routing import LayerChange, MapRouter, Router, RoutesRouter, Transition
 from planning.ddrrt.sampling import DEFAULT_SAMPLER, SamplerKind, in_cell, in_cells, map_one
 from planning.ddrrt.sdr import SdrAction, SdrOutcome, SdrSchedule
 from planning.ddrrt.steering import Extension, Steering
@@ -143,7 +143,7 @@ class DdrrtParams:
     random_region: RandomRegion = RandomRegion.WINDOW
     use_sdr: bool = True
     sdr_window_cells: int = 2  # C_safe and the next cell (“the next two cells”)
-    budget_base: BudgetBase = BudgetBase.TOTAL
+    budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5
     follow_reroutes: bool = True  # False: return at the first REROUTE decision
@@ -152,6 +152,9 @@ class DdrrtParams:
     max_flight_path_angle_rad: float = math.radians(8.0)
     layer_change_candidates: int = 30  # forest nodes tried as climb starts
     chord_tol_m: float = 1.0
+    max_chord_m: float = 100.0
+    free_range_m: float | None = 1000.0  # reach of a free extension (None: unbounded)
+    keep_free_prefix: bool = True
     heading_weight_m: float | None = None  # None: R for fixed-wing, 0 holonomic
     time_indexed: bool = True
 
@@ -167,7 +170,8 @@ class DdrrtParams:
 
     def steering(self) -> Steering:
         step = None if self.step_s is None else self.airspeed_mps * self.step_s
-        return Steering(self.turn_radius_m, step, self.chord_tol_m)
+        return Steering(self.turn_radius_m, step, self.chord_tol_m,
+                        max_chord_m=self.max_chord_m, range_m=self.free_range_m)
 
 
 @dataclass(frozen=True)
@@ -260,7 +264,7 @@ class DDRRT:
     """The Double Dispersion-Reduced RRT over a `StaMap` and a shared `CollisionChecker`.
 
     `sta_map` may be None for PDR-only planning (then `params.use_sdr` must be False or the
-    problem has no route). `router` defaults to `MapRouter(sta_map)`.
+    problem has no route). `router` defaults to `RoutesRouter(sta_map)` (planning.routes).
     """
 
     name = "ddrrt"
@@ -273,7 +277,7 @@ class DDRRT:
         self.params = params
         self.rng = np.random.default_rng(seed)
         self.router: Router | None = router if router is not None else (
-            MapRouter(sta_map) if sta_map is not None else None)
+            RoutesRouter(sta_map) if sta_map is not None else None)
         self.steer = params.steering()
         hw = params.heading_weight_m
         self._heading_w = (hw if hw is not None else (params.turn_radius_m or 0.0))
@@ -284,27 +288,36 @@ class DDRRT:
         assert self.sta_map is not None
         return self.sta_map.cell_geom[list(cells)]
 
-    def _query_extension(self, run: _Run, node: int, ext: Extension) -> bool:
+    def _query_extension(self, run: _Run, node: int, ext: Extension) -> tuple[bool, int]:
+        """(all free, free chords from the start)."""
         p = run.forest.pose[node]
         pts = self.steer.chords(float(p[X]), float(p[Y]), float(p[PSI]), ext)
         ts = None
         if run.queries.time_indexed:
             s = np.linspace(0.0, ext.length_m, pts.shape[0])
             ts = float(p[T]) + s / self.params.airspeed_mps
-        return run.queries.motion(pts[:, :2], ts)
+        k = run.queries.motion_prefix(pts[:, :2], ts)
+        return k == pts.shape[0] - 1, k
 
     def _point_free(self, run: _Run, xy: np.ndarray, t_s: float) -> bool:
         return run.queries.point(float(xy[0]), float(xy[1]), t_s)
 
     def _try_extend(self, run: _Run, target: np.ndarray, tree: int | None
                     ) -> tuple[int, Extension, bool]:
+        """Extend the nearest node of `tree` toward `target`: (node, edge, free). A blocked
+        edge whose first chords are free leaves a node at the end of that free prefix when
+        `keep_free_prefix` (ours; the source's extension is all-or-nothing)."""
         node = run.forest.nearest(float(target[0]), float(target[1]), tree, self._heading_w)
         p = run.forest.pose[node]
         ext = self.steer.extend(float(p[X]), float(p[Y]), float(p[PSI]),
                                 float(target[0]), float(target[1]))
         if ext.length_m <= 0:
             return node, ext, False
-        return node, ext, self._query_extension(run, node, ext)
+        ok, k = self._query_extension(run, node, ext)
+        if not ok and k > 0 and self.params.keep_free_prefix:
+            prefix = self.steer.truncated(float(p[X]), float(p[Y]), float(p[PSI]), ext, k)
+            self._add(run, node, prefix)
+        return node, ext, ok
 
     def _add(self, run: _Run, node: int, ext: Extension, new_tree: bool = False) -> int:
         p = run.forest.pose[node]
@@ -471,6 +484,10 @@ class DDRRT:
         self._event(run, Event(EventKind.SDR_FAILED, run.samples,
                                 f"SDR spent {sched.used} of {sched.budget} seeds without "
                                 f"breaching {cur} → {nxt}", sched.window, run.budget))
+        if failed is None:
+            # The window was the goal's cell alone: no transition to avoid, no reroute.
+            run.schedule = None
+            return False, None
         goal = np.asarray(problem.goal_xy, float)
         goal_cell = (self.router.locate(goal, run.layer) if isinstance(self.router, MapRouter)
                      else run.route[-1])

@@ -52,15 +52,22 @@ class LayerQueries:
     def motion(self, xy: np.ndarray, t_s: np.ndarray | None = None) -> bool:
         """One motion query: the polyline through the (n + 1, 2) points `xy` (chords of one
         arc), with times (n + 1,) for time-indexed obstacles."""
+        return self.motion_prefix(xy, t_s) == xy.shape[0] - 1
+
+    def motion_prefix(self, xy: np.ndarray, t_s: np.ndarray | None = None) -> int:
+        """One motion query; the number of chords free from the start (n when all are)."""
         self.checks += 1
         self.motion_checks += 1
         if self._planar:
-            return bool(np.all(self.checker.layer_segments_free(  # type: ignore[attr-defined]
-                xy[:-1], xy[1:], self.layer)))
-        z = np.full((xy.shape[0], 1), self.alt_amsl_m)
-        xyz = np.hstack([xy, z])
-        if self.time_indexed and t_s is not None:
-            ok = self.checker.segments_free(xyz[:-1], xyz[1:], t_s[:-1], t_s[1:])
+            ok = self.checker.layer_segments_free(  # type: ignore[attr-defined]
+                xy[:-1], xy[1:], self.layer)
         else:
-            ok = self.checker.segments_free(xyz[:-1], xyz[1:])
-        return bool(np.all(ok))
+            z = np.full((xy.shape[0], 1), self.alt_amsl_m)
+            xyz = np.hstack([xy, z])
+            if self.time_indexed and t_s is not None:
+                ok = self.checker.segments_free(xyz[:-1], xyz[1:], t_s[:-1], t_s[1:])
+            else:
+                ok = self.checker.segments_free(xyz[:-1], xyz[1:])
+        ok = np.asarray(ok, bool)
+        bad = np.flatnonzero(~ok)
+        return int(bad[0]) if bad.size else int(ok.size)

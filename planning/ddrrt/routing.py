@@ -179,3 +179,36 @@ class MapRouter:
                                            math.atan2(dz, horiz)))
                 break
         return options
+
+
+@dataclass
+class RoutesRouter(MapRouter):
+    """`MapRouter` whose alternatives come from `planning.routes.RouteGraph.k_shortest` (Yen
+    with Lawler's restriction, scipy Dijkstra lower bounds), the failed transitions excluded
+    as portals. The default router of the DDRRT."""
+
+    _route_graphs: dict[int, object] = field(default_factory=dict, repr=False)
+
+    def _route_graph(self, layer: int) -> object:
+        if layer not in self._route_graphs:
+            from planning.routes import RouteGraph
+
+            self._route_graphs[layer] = RouteGraph(self.sta_map, [layer])
+        return self._route_graphs[layer]
+
+    def portal_index(self, a: int, b: int) -> int:
+        pc = self.sta_map.portal_cells
+        lo, hi = min(a, b), max(a, b)
+        idx = np.flatnonzero((pc[:, 0] == lo) & (pc[:, 1] == hi))
+        return int(idx[0]) if idx.size else -1
+
+    def alternatives(self, from_cell: int, to_cell: int, k: int,
+                     excluded: Iterable[Transition] = ()) -> list[tuple[int, ...]]:
+        layer = int(self.sta_map.cell_layer[from_cell])
+        if int(self.sta_map.cell_layer[to_cell]) != layer:
+            raise ValueError(f"cells {from_cell} and {to_cell} are on different layers")
+        ports = [p for p in (self.portal_index(a, b) for a, b in excluded) if p >= 0]
+        graph = self._route_graph(layer)
+        routes = graph.k_shortest(from_cell, to_cell, k,  # type: ignore[attr-defined]
+                                  exclude_portals=ports)
+        return [tuple(int(c) for c in r.cells) for r in routes]

@@ -74,6 +74,9 @@ class Steering:
     step_m: float | None = None
     chord_tol_m: float = 1.0
     free_turn_limit_rad: float = math.pi / 2
+    max_chord_m: float = 100.0  # long free arcs are cut so a blocked one keeps a free prefix
+    range_m: float | None = None  # free extension's reach (None: unbounded)
+    facing_tol_rad: float = math.radians(5.0)  # below this bearing error: one arc to target
 
     def __post_init__(self) -> None:
         if self.turn_radius_m is not None and self.turn_radius_m < 0:
@@ -97,7 +100,8 @@ class Steering:
         d = math.hypot(dx, dy)
         if d < 1e-9:
             return Extension(x, y, psi, 0.0, 0.0, True)
-        step = self.step_m if self.step_m is not None else math.inf
+        step = self.step_m if self.step_m is not None else (
+            self.range_m if self.range_m is not None else math.inf)
         if not self.fixed_wing:
             length = min(step, d)
             head = math.atan2(dy, dx)
@@ -107,28 +111,68 @@ class Steering:
         alpha = wrap_angle(math.atan2(dy, dx) - psi)
         kmax = self.max_curvature_per_m
         k_need = 2.0 * math.sin(alpha) / d  # the circle through the target tangent to psi
-        if abs(alpha) < math.pi / 2 and abs(k_need) <= kmax:
-            # reachable by a single arc of length d·α/sin α (≤ d·π/2)
+        if abs(alpha) <= self.facing_tol_rad and abs(k_need) <= kmax:
+            # nearly facing the target: one gentle arc reaches it (≤ d·α/sin α)
             s_full = d if abs(alpha) < 1e-9 else d * alpha / math.sin(alpha)
             length = min(step, s_full)
             kappa = k_need
             reached = length >= s_full - 1e-9
         else:
-            kappa = math.copysign(kmax, alpha if alpha != 0 else 1.0)
-            limit = self.free_turn_limit_rad / kmax
-            length = min(step, limit)
+            # Turn at the maximum rate until the nose points at the target (then the next
+            # extension is a near-straight line to it): the start of the Dubins "turn, then
+            # straight" path to a point, the shortest way there with a free final heading.
+            # (A single arc through the target would bulge wide when the target is abeam.)
+            # A target inside the turning circle on its own side is approached by turning
+            # the other way.
+            kappa, turn = self._turn_to_face(x, y, psi, tx, ty, alpha)
+            length = min(step, turn / kmax)
             reached = False
         if reached:
             return Extension(tx, ty, psi + kappa * length, length, kappa, True)
         ex, ey, eh = arc_point(x, y, psi, kappa, length)
         return Extension(ex, ey, eh, length, kappa, False)
 
+    def _turn_to_face(self, x: float, y: float, psi: float, tx: float, ty: float,
+                      alpha: float) -> tuple[float, float]:
+        """(signed curvature, turn angle rad) of the max-rate turn after which the heading
+        points at the target; falls back to `free_turn_limit_rad` when no turn does."""
+        kmax = self.max_curvature_per_m
+        theta = np.linspace(0.0, 2.0 * math.pi, 181)[1:]
+        first = math.copysign(1.0, alpha if alpha != 0 else 1.0)
+        for sign in (first, -first):
+            k = sign * kmax
+            h = psi + sign * theta  # heading after turning θ (arc length r·θ)
+            px = x + (np.sin(h) - math.sin(psi)) / k
+            py = y - (np.cos(h) - math.cos(psi)) / k
+            err = (np.arctan2(ty - py, tx - px) - h + math.pi) % (2 * math.pi) - math.pi
+            fwd = np.abs(err) < 0.5 * math.pi
+            cross = np.flatnonzero(fwd[1:] & (np.sign(err[1:]) != np.sign(err[:-1])))
+            if cross.size:
+                i = int(cross[0])
+                # linear interpolation of the zero crossing between samples i and i + 1
+                e0, e1 = float(err[i]), float(err[i + 1])
+                t = e0 / (e0 - e1) if e0 != e1 else 0.0
+                return k, float(theta[i] + t * (theta[i + 1] - theta[i]))
+        return first * kmax, self.free_turn_limit_rad
+
     def chord_count(self, length_m: float, curvature_per_m: float) -> int:
-        """Chords needed so the sagitta of each is ≤ chord_tol_m."""
-        if abs(curvature_per_m) < 1e-12 or length_m <= 0:
+        """Chords needed so the sagitta of each is ≤ chord_tol_m and none exceeds
+        max_chord_m."""
+        if length_m <= 0:
             return 1
-        max_piece = math.sqrt(8.0 * self.chord_tol_m / abs(curvature_per_m))
-        return max(1, math.ceil(length_m / max_piece))
+        n = math.ceil(length_m / self.max_chord_m)
+        if abs(curvature_per_m) >= 1e-12:
+            max_piece = math.sqrt(8.0 * self.chord_tol_m / abs(curvature_per_m))
+            n = max(n, math.ceil(length_m / max_piece))
+        return max(1, n)
+
+    def truncated(self, x: float, y: float, psi: float, ext: Extension, chords: int
+                  ) -> Extension:
+        """The first `chords` chords of `ext` (its collision-free prefix) as an edge."""
+        n = self.chord_count(ext.length_m, ext.curvature_per_m)
+        s = ext.length_m * chords / n
+        ex, ey, eh = arc_point(x, y, psi, ext.curvature_per_m, s)
+        return Extension(ex, ey, eh, s, ext.curvature_per_m, False)
 
     def chords(self, x: float, y: float, psi: float, ext: Extension) -> np.ndarray:
         """(n + 1, 3) poses at the chord ends of the edge `ext` leaving (x, y, psi)."""

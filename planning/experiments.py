@@ -1,0 +1,713 @@
+"""The source's DDRRT experiments (V-1 Figures 34–36, V-2 Figures 41–52) and the planner
+benchmark of issue 5, on worlds built with the project's own map builder and collision world.
+
+Worlds (`Case`): each holds its STA map, the layer flown, the start state, the goal, the
+planned cell route and its waypoints (planned *before* the unmapped obstacles exist, on the
+map-only world), the unmapped obstacles, and the aircraft's numbers. `Case.world()` gives a
+fresh shared `CollisionWorld` (the map plus the unmapped obstacles as sensed prisms) per run,
+so query counts start at zero and no run sees another's state. `Case.truth_clearance_m`
+checks a returned path against the *raw* obstacle footprints with shapely, independently of
+the collision world and of the map's inflation.
+
+- `academic_case(kind)`: the source's academic world (`sta_maps.samples.academic_world`,
+  three boxes, ten cells) with an unmapped box on a waypoint (`"waypoint"`, the benchmark
+  world) or across a portal so SDR must fail and reroute (`"portal"`, Figures 47–52).
+- `canyon_case(dem)`: a layer of the real Grand Canyon DEM (1400–1600 m AMSL), a 10 km
+  route through it and an unmapped box on a waypoint in the middle of the route.
+- `wall_case()`: two layers; an unmapped wall across the lower layer (every lower route is
+  blocked) so the DDRRT must climb to the upper one.
+- `easy_case()`: the DESIGN.md OMPL anchor: 10 km world, four boxes, no surprise.
+
+Runners take an injected `clock` (the command passes `time.perf_counter`); nothing here
+sleeps or reads the wall clock itself.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+
+from planning.baselines.common import PlannerRun, flyable, menger_curvature
+from planning.ddrrt.pdr import CorruptionPolicy
+from planning.ddrrt.planner import (
+    DDRRT,
+    AircraftState,
+    DdrrtParams,
+    EventKind,
+    PlanProblem,
+    PlanResult,
+    RandomRegion,
+)
+from planning.ddrrt.routing import RoutesRouter
+from planning.protocols import Clock, PlanStatus, StopCondition, never_stop
+from sta_maps.model import StaMap
+
+PLANNERS = ("ddrrt", "rrt", "goal_biased_rrt", "ompl_rrt", "ompl_rrtconnect",
+            "ompl_rrtstar", "ompl_syclop")
+
+
+@dataclass(frozen=True)
+class Unmapped:
+    """An obstacle the map does not know: raw footprint (m) and z-range (m AMSL)."""
+
+    footprint: shapely.Geometry
+    z_lo_m: float
+    z_hi_m: float
+
+
+@dataclass(frozen=True)
+class Case:
+    """One planning world (see the module docstring)."""
+
+    name: str
+    sta_map: StaMap
+    layer: int
+    start: AircraftState
+    goal_xy: tuple[float, float]
+    route: tuple[int, ...]
+    waypoints: np.ndarray
+    unmapped: tuple[Unmapped, ...]
+    radius_m: float
+    airspeed_mps: float = 30.0
+    turn_radius_m: float | None = 250.0
+    step_s: float | None = 2.0
+    goal_tol_m: float = 60.0
+    total_samples: int = 2000
+    description: str = ""
+    raw_layers: tuple[shapely.Geometry, ...] = field(default=())
+
+    def world(self) -> Any:
+        """A fresh shared collision world: the map plus the unmapped obstacles."""
+        from planning.collision import CollisionWorld
+
+        w = CollisionWorld.from_map(self.sta_map, self.radius_m)
+        for k, u in enumerate(self.unmapped):
+            w.add_obstacle(u.footprint, u.z_lo_m, u.z_hi_m, id=f"unmapped-{k}")
+        return w
+
+    def problem(self) -> PlanProblem:
+        return PlanProblem(self.start, self.goal_xy, self.waypoints, self.route, self.layer)
+
+    def ddrrt_params(self, **overrides: Any) -> DdrrtParams:
+        base = DdrrtParams(total_samples=self.total_samples, airspeed_mps=self.airspeed_mps,
+                           step_s=self.step_s, turn_radius_m=self.turn_radius_m,
+                           goal_tol_m=self.goal_tol_m, waypoint_tol_m=self.goal_tol_m,
+                           time_indexed=False)
+        return replace(base, **overrides)
+
+    def truth_obstacles(self, alt_amsl_m: float) -> shapely.Geometry:
+        """Raw obstacle footprints at an altitude: the layer's terrain core (before any
+        inflation) and the unmapped footprints whose z-range holds it."""
+        k = self.sta_map.layer_of_altitude(alt_amsl_m)
+        parts = []
+        if k is not None:
+            parts.append(self.raw_layers[k] if self.raw_layers else
+                         self.sta_map.layers[k].obstacles_core)
+        parts += [u.footprint for u in self.unmapped if u.z_lo_m <= alt_amsl_m <= u.z_hi_m]
+        return shapely.union_all([p for p in parts if p is not None])
+
+    def truth_clearance_m(self, path_xy: np.ndarray, path_alt_m: np.ndarray | None = None
+                          ) -> float:
+        """Smallest distance (m) from the sampled path to the raw obstacles or the domain
+        edge; the path is safe iff this is ≥ the safety radius (less the chord tolerance)."""
+        xy = np.asarray(path_xy, float)
+        alts = (np.full(xy.shape[0], self.start.alt_amsl_m) if path_alt_m is None
+                else np.asarray(path_alt_m, float))
+        xmin, ymin, xmax, ymax = self.sta_map.domain
+        edge = np.minimum.reduce([xy[:, 0] - xmin, xmax - xy[:, 0], xy[:, 1] - ymin,
+                                  ymax - xy[:, 1]])
+        best = float(edge.min())
+        for z in np.unique(np.round(alts, 3)):
+            sel = np.round(alts, 3) == z
+            obst = self.truth_obstacles(float(z))
+            if shapely.is_empty(obst):
+                continue
+            pts = shapely.points(xy[sel])
+            best = min(best, float(shapely.distance(obst, pts).min()))
+        return best
+
+
+# ---------------------------------------------------------------------- worlds
+def _planned_route(sta_map: StaMap, layer: int, start_xy: Sequence[float],
+                   goal_xy: Sequence[float], alt_m: float, radius_m: float,
+                   simplify: str = "none") -> tuple[tuple[int, ...], np.ndarray]:
+    """The offline plan on the map-only world: shortest cell route and its waypoints."""
+    from planning.collision import CollisionWorld
+    from planning.waypoints import route_options
+
+    world = CollisionWorld.from_map(sta_map, radius_m)
+    opts = route_options(sta_map, world, start_xy, goal_xy, alt_m, k=1, simplify=simplify)
+    if not opts:
+        raise ValueError(f"no route from {start_xy} to {goal_xy} on layer {layer}")
+    return tuple(int(c) for c in opts[0].route.cells), opts[0].waypoints.xyz[:, :2].copy()
+
+
+def _heading(a: np.ndarray, b: np.ndarray) -> float:
+    return math.atan2(float(b[1] - a[1]), float(b[0] - a[0]))
+
+
+def academic_case(kind: str = "waypoint", radius_m: float = 50.0) -> Case:
+    """The academic world with an unmapped box (`"waypoint"` or `"portal"`)."""
+    from sta_maps.samples import ACADEMIC_LAYER_M, academic_world
+
+    m = academic_world(radius_m)
+    alt = 0.5 * sum(ACADEMIC_LAYER_M)
+    start = np.array([500.0, 3000.0])
+    goal = (9500.0, 3000.0)
+    route, wp = _planned_route(m, 0, start, goal, alt, radius_m)
+    if kind == "waypoint":
+        # a 600 m box on the third waypoint (the centroid of the route's second cell)
+        c = wp[2]
+        fp = shapely.box(c[0] - 300, c[1] - 300, c[0] + 300, c[1] + 300)
+        desc = "academic world, unmapped 600 m box on waypoint 3"
+    elif kind == "portal":
+        # a box across the whole portal the route crosses third: that transition is blocked
+        a, b = route[1], route[2]
+        pc = m.portal_cells
+        i = int(np.flatnonzero((pc[:, 0] == min(a, b)) & (pc[:, 1] == max(a, b)))[0])
+        x, ylo, yhi = m.portal_seg[i]
+        fp = shapely.box(x - 250, ylo - 200, x + 250, yhi + 200)
+        desc = f"academic world, unmapped box across the portal {a}→{b}"
+    else:
+        raise ValueError(f"academic case kind must be 'waypoint' or 'portal', got {kind!r}")
+    st = AircraftState(float(start[0]), float(start[1]), alt, _heading(start, wp[1]), 0.0)
+    return Case(f"academic_{kind}", m, 0, st, goal, route, wp[1:],
+                (Unmapped(fp, 0.0, 2000.0),), radius_m, description=desc)
+
+
+def canyon_case(dem_path: str | Path, layer_m: tuple[float, float] = (1400.0, 1600.0),
+                radius_m: float = 30.0) -> Case:
+    """A Grand Canyon layer with an unmapped 300 m box on a waypoint mid-route."""
+    import sta_maps
+    from sta_maps.terrain import read_dem
+
+    m = sta_maps.build(read_dem(dem_path), [layer_m], radius_m=radius_m)
+    alt = 0.5 * (layer_m[0] + layer_m[1])
+    start_cell, goal_cell = _canyon_endpoints(m)
+    start = m.cell_centroid[start_cell]
+    goal = tuple(float(v) for v in m.cell_centroid[goal_cell])
+    route, wp = _planned_route(m, 0, start, goal, alt, radius_m, simplify="visibility")
+    c = wp[len(wp) // 2]
+    fp = shapely.box(c[0] - 150, c[1] - 150, c[0] + 150, c[1] + 150)
+    st = AircraftState(float(start[0]), float(start[1]), alt, _heading(start, wp[1]), 0.0)
+    return Case("canyon", m, 0, st, (goal[0], goal[1]), route, wp[1:],
+                (Unmapped(fp, 0.0, 5000.0),), radius_m, airspeed_mps=25.0,
+                turn_radius_m=100.0, step_s=2.0, goal_tol_m=50.0,
+                description=f"Grand Canyon layer {layer_m[0]:.0f}–{layer_m[1]:.0f} m, "
+                            f"unmapped 300 m box on waypoint {len(wp) // 2 + 1}")
+
+
+def _canyon_endpoints(m: StaMap, lo_m: float = 8000.0, hi_m: float = 12000.0
+                      ) -> tuple[int, int]:
+    """Two large cells of the largest connected component, 8–12 km apart (deterministic)."""
+    import networkx as nx
+
+    from planning.ddrrt.routing import MapRouter
+
+    g = MapRouter(m).graph(0)
+    big = np.array(sorted(max(nx.connected_components(g), key=len)))
+    order = big[np.argsort(-m.cell_area_m2[big], kind="stable")][:40]
+    c = m.cell_centroid
+    for i in order:
+        for j in order:
+            if lo_m < float(np.linalg.norm(c[i] - c[j])) < hi_m:
+                return int(i), int(j)
+    raise ValueError("no pair of large cells 8–12 km apart in the canyon layer")
+
+
+def wall_case(radius_m: float = 50.0) -> Case:
+    """Two layers over a 10 × 6 km field; one mapped box in the lower layer; an unmapped wall
+    across the lower layer (both sides of the box) that only a climb gets over."""
+    from sta_maps import build_from_polygons
+
+    box = shapely.box(4000, 2000, 6000, 4000)
+    m = build_from_polygons((0.0, 0.0, 10_000.0, 6_000.0),
+                            [(300.0, 600.0, box), (600.0, 900.0, None)], radius_m=radius_m,
+                            provenance={"source": "wall world (planning.experiments)"})
+    alt = 450.0
+    start = np.array([500.0, 3000.0])
+    goal = (9500.0, 3000.0)
+    route, wp = _planned_route(m, 0, start, goal, alt, radius_m)
+    wall = shapely.union_all([shapely.box(4900, 0, 5100, 2000),
+                              shapely.box(4900, 4000, 5100, 6000)])
+    st = AircraftState(float(start[0]), float(start[1]), alt, _heading(start, wp[1]), 0.0)
+    return Case("wall", m, 0, st, goal, route, wp[1:], (Unmapped(wall, 0.0, 550.0),),
+                radius_m, description="two layers, unmapped wall across the lower one")
+
+
+def easy_case(radius_m: float = 50.0) -> Case:
+    """The DESIGN.md OMPL anchor: a 10 km square with four boxes, nothing unmapped."""
+    from sta_maps import build_from_polygons
+
+    boxes = shapely.union_all([shapely.box(2000, 2000, 4000, 4000),
+                               shapely.box(6000, 2000, 8000, 4000),
+                               shapely.box(2000, 6000, 4000, 8000),
+                               shapely.box(6000, 6000, 8000, 8000)])
+    m = build_from_polygons((0.0, 0.0, 10_000.0, 10_000.0), [(300.0, 600.0, boxes)],
+                            radius_m=radius_m)
+    alt = 450.0
+    start = np.array([500.0, 500.0])
+    goal = (9500.0, 9500.0)
+    route, wp = _planned_route(m, 0, start, goal, alt, radius_m)
+    st = AircraftState(500.0, 500.0, alt, _heading(start, wp[1]), 0.0)
+    return Case("easy4", m, 0, st, goal, route, wp[1:], (), radius_m,
+                description="10 km, four boxes, no unmapped obstacle (OMPL anchor)")
+
+
+# ---------------------------------------------------------------------- running planners
+def run_planner(case: Case, planner: str, seed: int, clock: Clock,
+                stop: StopCondition = never_stop, *, goal_bias: float = 0.5,
+                ddrrt_overrides: dict[str, Any] | None = None
+                ) -> tuple[PlannerRun, PlanResult | None]:
+    """Run one planner on a fresh world of `case`; (record, the DDRRT's full result)."""
+    from planning.baselines.ompl_adapter import OMPL_PLANNERS, OmplParams, OmplPlanner
+    from planning.baselines.rrt import GoalBiasedRRT, RrtParams
+
+    world = case.world()
+    problem = case.problem()
+    dom = case.sta_map.domain
+    t0 = clock()
+    if planner == "ddrrt":
+        params = case.ddrrt_params(**(ddrrt_overrides or {}))
+        res = DDRRT(case.sta_map, world, params, seed=seed,
+                    router=RoutesRouter(case.sta_map)).solve(problem, stop, clock)
+        wall = clock() - t0
+        ok = res.status is PlanStatus.EXACT and res.path is not None
+        dense = res.path.sample(5.0) if res.path is not None else None
+        run = PlannerRun(
+            planner="ddrrt", status=res.status,
+            path_xy=dense[:, :2] if ok and dense is not None else None,
+            length_m=res.path.length_m if ok and res.path is not None else math.nan,
+            samples=res.samples, nodes=res.nodes, checks=res.checks,
+            forest_xy=res.forest_xy, forest_parent=res.forest_parent, wall_s=wall,
+            collisions=int(res.collisions.shape[0]), forest_order=res.forest_sample,
+            detail="; ".join(e.detail for e in res.events
+                             if e.kind is not EventKind.WAYPOINT_REACHED),
+            path_alt_m=dense[:, 2] if ok and dense is not None else None)
+        return run, res
+    if planner in ("rrt", "goal_biased_rrt"):
+        rp = RrtParams(total_samples=case.total_samples,
+                       goal_bias=0.0 if planner == "rrt" else goal_bias,
+                       airspeed_mps=case.airspeed_mps, step_s=case.step_s,
+                       turn_radius_m=case.turn_radius_m, goal_tol_m=case.goal_tol_m,
+                       time_indexed=False)
+        run = GoalBiasedRRT(world, dom, rp, seed=seed).solve(problem, stop)
+        return replace(run, wall_s=clock() - t0), None
+    if planner in OMPL_PLANNERS:
+        op = OmplParams(total_samples=case.total_samples, turn_radius_m=case.turn_radius_m,
+                        airspeed_mps=case.airspeed_mps, goal_tol_m=case.goal_tol_m)
+        run = OmplPlanner(planner, world, dom, op, seed=seed).solve(problem, stop)
+        return replace(run, wall_s=clock() - t0), None
+    raise ValueError(f"unknown planner {planner!r}; one of {PLANNERS}")
+
+
+@dataclass(frozen=True)
+class RunCheck:
+    """A run judged independently: success, flyable, ground-truth clearance."""
+
+    success: bool
+    flyable: bool
+    clearance_m: float
+    safe: bool
+
+
+def judge(case: Case, run: PlannerRun, chord_tol_m: float = 1.0) -> RunCheck:
+    """Success needs a path that reaches the goal AND clears the raw obstacles by the safety
+    radius less the chord tolerance (ground truth, shapely); flyable = curvature ≤ 1/R."""
+    if run.path_xy is None:
+        return RunCheck(False, False, math.nan, False)
+    clear = case.truth_clearance_m(run.path_xy, run.path_alt_m)
+    safe = clear >= case.radius_m - chord_tol_m - 1e-6
+    end_ok = math.dist(run.path_xy[-1], case.goal_xy) <= case.goal_tol_m + 1e-6
+    return RunCheck(run.success and safe and end_ok, flyable(run.path_xy, case.turn_radius_m),
+                    clear, safe)
+
+
+def _pct(values: Sequence[float], q: float) -> float:
+    v = [x for x in values if x is not None and not math.isnan(x)]
+    return float(np.percentile(v, q)) if v else math.nan
+
+
+def summarise(world: str, planner: str, runs: Sequence[tuple[PlannerRun, RunCheck]],
+              decision_s: Sequence[float] = ()) -> dict[str, Any]:
+    """One benchmark record (issue 5's fields, plus decision times for the DDRRT)."""
+    ok = [c.success for _, c in runs]
+    rec: dict[str, Any] = {
+        "world": world, "planner": planner, "runs": len(runs),
+        "success_rate": float(np.mean(ok)) if runs else math.nan,
+        "flyable_rate": float(np.mean([c.success and c.flyable for _, c in runs]))
+        if runs else math.nan,
+        "samples_p50": _pct([r.samples for r, _ in runs], 50),
+        "nodes_p50": _pct([r.nodes for r, _ in runs], 50),
+        "checks_p50": _pct([r.checks for r, _ in runs], 50),
+        "checks_p95": _pct([r.checks for r, _ in runs], 95),
+        "ms_p50": _pct([r.wall_s * 1e3 for r, _ in runs], 50),
+        "ms_p95": _pct([r.wall_s * 1e3 for r, _ in runs], 95),
+        "length_p50": _pct([r.length_m for r, c in runs if c.success], 50),
+        "unsafe_runs": int(sum(1 for r, c in runs if r.path_xy is not None and not c.safe)),
+    }
+    if decision_s:
+        rec["decision_ms_p50"] = _pct([d * 1e3 for d in decision_s], 50)
+        rec["decision_ms_p95"] = _pct([d * 1e3 for d in decision_s], 95)
+        rec["decision_ms_p99"] = _pct([d * 1e3 for d in decision_s], 99)
+    return rec
+
+
+def bench_planners(cases: Sequence[Case], planners: Sequence[str], runs: int, clock: Clock,
+                   *, seed: int = 0, deadline_s: float = 10.0,
+                   progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Every planner on every case, `runs` seeds each, side by side (one record each)."""
+    from planning.protocols import Deadline
+
+    out = []
+    for case in cases:
+        for name in planners:
+            results = []
+            decisions = []
+            for k in range(runs):
+                run, res = run_planner(case, name, seed + k, clock, Deadline(clock, deadline_s))
+                results.append((run, judge(case, run)))
+                if res is not None and res.decision_s is not None:
+                    decisions.append(res.decision_s)
+            rec = summarise(case.name, name, results, decisions)
+            out.append(rec)
+            if progress is not None:
+                progress(f"{case.name:14s} {name:16s} success {rec['success_rate']:.2f} "
+                         f"nodes {rec['nodes_p50']:.0f} checks {rec['checks_p50']:.0f} "
+                         f"ms {rec['ms_p50']:.1f}")
+    return out
+
+
+# ---------------------------------------------------------------------- figures
+def _ax_world(ax: Any, case: Case, layer: int | None = None, cells: bool = True) -> None:
+    from matplotlib.patches import Polygon as MplPolygon
+
+    from sta_maps.model import trapezoid_polygons
+
+    m = case.sta_map
+    k = case.layer if layer is None else layer
+    if cells:
+        sl = m.layer_cells(k)
+        for i, poly in enumerate(trapezoid_polygons(m.cell_geom[sl])):
+            xy = np.asarray(poly.exterior.coords)
+            col = "#c8f0c8" if sl.start + i in case.route else "#f7f3d0"
+            ax.add_patch(MplPolygon(xy, closed=True, fc=col, ec="#999999", lw=0.3))
+    _draw_geom(ax, m.layers[k].obstacles_core, "#333333")
+    for u in case.unmapped:
+        _draw_geom(ax, u.footprint, "#d62728")
+    xmin, ymin, xmax, ymax = m.domain
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+
+
+def _draw_geom(ax: Any, geom: shapely.Geometry, color: str) -> None:
+    from matplotlib.patches import Polygon as MplPolygon
+
+    if geom is None or shapely.is_empty(geom):
+        return
+    for part in shapely.get_parts(geom):
+        if part.geom_type == "Polygon":
+            ax.add_patch(MplPolygon(np.asarray(part.exterior.coords), closed=True, fc=color,
+                                    ec=color, alpha=0.85))
+
+
+def _draw_tree(ax: Any, xy: np.ndarray, parent: np.ndarray, color: Any = "#1f77b4",
+               lw: float = 0.5) -> None:
+    from matplotlib.collections import LineCollection
+
+    has = parent >= 0
+    if has.any():
+        segs = np.stack([xy[parent[has]], xy[has]], axis=1)
+        ax.add_collection(LineCollection(segs, colors=color, linewidths=lw))
+
+
+def _save(fig: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    tmp.replace(path)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def _table(rows: Sequence[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r[k]) for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.4g}"
+    return str(v)
+
+
+def _figure() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig34(out: Path, seed: int, clock: Clock) -> dict[str, Any]:
+    """Figure 34: the naive RRT with simulation-time-bounded vs free extension, same seeds
+    (a holonomic sphere of 5 m, one rectangle, 1 km world; V·Δt = 10 m)."""
+    from planning.baselines.rrt import GoalBiasedRRT, RrtParams
+    from planning.collision import CollisionWorld
+
+    plt = _figure()
+    dom = (0.0, 0.0, 1000.0, 1000.0)
+    rect = shapely.box(400, 250, 600, 750)
+    prob = PlanProblem(AircraftState(100.0, 500.0, 450.0, 0.0, 0.0), (900.0, 500.0),
+                       np.array([[900.0, 500.0]]))
+    rows = []
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6))
+    for ax, (label, step) in zip(axes, (("time-bounded (V·Δt = 10 m)", 0.1), ("free", None)),
+                                 strict=True):
+        world = CollisionWorld.from_layers(dom, [(300.0, 600.0, rect)], 5.0)
+        params = RrtParams(total_samples=5000, goal_bias=0.0, airspeed_mps=100.0,
+                           step_s=step, turn_radius_m=None, goal_tol_m=10.0,
+                           time_indexed=False)
+        t0 = clock()
+        run = GoalBiasedRRT(world, dom, params, seed=seed).solve(prob)
+        ms = (clock() - t0) * 1e3
+        rows.append({"extension": label, "success": run.success, "samples": run.samples,
+                     "nodes": run.nodes, "collisions": run.collisions, "ms": ms})
+        order = run.forest_order if run.forest_order is not None else np.arange(run.nodes)
+        colors = plt.cm.RdYlGn(order / max(1, order.max()))
+        _draw_tree(ax, run.forest_xy, run.forest_parent, colors[run.forest_parent >= 0])
+        _draw_geom(ax, rect, "#000000")
+        if run.path_xy is not None:
+            ax.plot(run.path_xy[:, 0], run.path_xy[:, 1], c="c", lw=2)
+        ax.set_title(f"{label}: {run.nodes} nodes, {run.collisions} collisions")
+        ax.set_xlim(0, 1000)
+        ax.set_ylim(0, 1000)
+        ax.set_aspect("equal")
+    _save(fig, out / "fig34.png")
+    plt.close(fig)
+    table = _table(rows)
+    _write_text(out / "fig34.md", "# Figure 34: bounded vs free extension (naive RRT)\n\n"
+                f"Source: 1167 nodes / 264 collisions (bounded) vs 25 / 4 (free).\n\n{table}")
+    return {"figure": "fig34", "rows": rows}
+
+
+def _four_box_world() -> tuple[tuple[float, float, float, float], shapely.Geometry]:
+    boxes = shapely.union_all([shapely.box(2500, 1500, 3500, 4500),
+                               shapely.box(5000, 0, 6000, 2500),
+                               shapely.box(5000, 3500, 6000, 6000),
+                               shapely.box(7000, 2000, 8000, 4000)])
+    return (0.0, 0.0, 10_000.0, 6_000.0), boxes
+
+
+def fig35(out: Path, seed: int, clock: Clock) -> dict[str, Any]:
+    """Figure 35: the goal-biased RRT at ten biases 0.1 … 1.0 (holonomic sphere r = 50 m,
+    free extension bounded by 500 m, four boxes)."""
+    from planning.baselines.rrt import GoalBiasedRRT, RrtParams
+    from planning.collision import CollisionWorld
+
+    plt = _figure()
+    dom, boxes = _four_box_world()
+    prob = PlanProblem(AircraftState(500.0, 3000.0, 450.0, 0.0, 0.0), (9500.0, 3000.0),
+                       np.array([[9500.0, 3000.0]]))
+    fig, axes = plt.subplots(5, 2, figsize=(12, 18))
+    rows = []
+    for k, ax in enumerate(axes.ravel()):
+        bias = round(0.1 * (k + 1), 1)
+        world = CollisionWorld.from_layers(dom, [(300.0, 600.0, boxes)], 50.0)
+        params = RrtParams(total_samples=2000, goal_bias=bias, airspeed_mps=50.0, step_s=10.0,
+                           turn_radius_m=None, goal_tol_m=60.0, time_indexed=False)
+        t0 = clock()
+        run = GoalBiasedRRT(world, dom, params, seed=seed).solve(prob)
+        rows.append({"bias": bias, "success": run.success, "samples": run.samples,
+                     "nodes": run.nodes, "collisions": run.collisions,
+                     "checks": run.checks, "length_m": run.length_m,
+                     "ms": (clock() - t0) * 1e3})
+        _draw_tree(ax, run.forest_xy, run.forest_parent, "#1f77b4")
+        _draw_geom(ax, boxes, "#000000")
+        if run.path_xy is not None:
+            ax.plot(run.path_xy[:, 0], run.path_xy[:, 1], c="c", lw=2)
+        ax.set_title(f"bias {bias:.1f}: {run.nodes} nodes, {run.collisions} collisions")
+        ax.set_xlim(dom[0], dom[2])
+        ax.set_ylim(dom[1], dom[3])
+        ax.set_aspect("equal")
+    _save(fig, out / "fig35.png")
+    plt.close(fig)
+    _write_text(out / "fig35.md", "# Figure 35: goal-biased RRT, ten biases\n\n"
+                + _table(rows))
+    return {"figure": "fig35", "rows": rows}
+
+
+def side_switches(xy: np.ndarray, order: np.ndarray | None, start: Sequence[float],
+                  goal: Sequence[float], centre: Sequence[float], radius_m: float
+                  ) -> tuple[int, int]:
+    """Figure 36's measure: among the nodes within `radius_m` of the obstacle `centre`, in the
+    order they were added, how often the side of the start→goal line changes. Returns
+    (switches, nodes considered)."""
+    p = np.asarray(xy, float)
+    if order is not None and order.shape[0] == p.shape[0]:
+        p = p[np.argsort(order, kind="stable")]
+    near = np.hypot(p[:, 0] - centre[0], p[:, 1] - centre[1]) <= radius_m
+    q = p[near]
+    d = np.asarray(goal, float) - np.asarray(start, float)
+    side = np.sign(d[0] * (q[:, 1] - centre[1]) - d[1] * (q[:, 0] - centre[0]))
+    side = side[side != 0]
+    return int(np.count_nonzero(np.diff(side))), int(side.size)
+
+
+def fig36(out: Path, seed: int, runs: int, clock: Clock,
+          planners: Sequence[str] = PLANNERS) -> dict[str, Any]:
+    """Figure 36: side switching around the unmapped obstacle, every planner (academic
+    waypoint world): switches per node near the obstacle, medians over `runs` seeds."""
+    plt = _figure()
+    case = academic_case("waypoint")
+    centre = np.asarray(shapely.centroid(case.unmapped[0].footprint).coords[0])
+    rows = []
+    fig, axes = plt.subplots(1, len(planners), figsize=(4 * len(planners), 3.2))
+    for ax, name in zip(np.atleast_1d(axes), planners, strict=True):
+        rates, sw, ns = [], [], []
+        first = None
+        for k in range(runs):
+            run, _ = run_planner(case, name, seed + k, clock)
+            s, n = side_switches(run.forest_xy, run.forest_order,
+                                 (case.start.x_m, case.start.y_m), case.goal_xy, centre, 1500.0)
+            sw.append(s)
+            ns.append(n)
+            rates.append(s / n if n else 0.0)
+            first = first or run
+        rows.append({"planner": name, "runs": runs, "switches_p50": float(np.median(sw)),
+                     "near_nodes_p50": float(np.median(ns)),
+                     "switch_rate_p50": float(np.median(rates))})
+        _ax_world(ax, case)
+        if first is not None:
+            _draw_tree(ax, first.forest_xy, first.forest_parent, "#1f77b4", 0.4)
+            if first.forest_parent.max(initial=-1) < 0:
+                ax.scatter(first.forest_xy[:, 0], first.forest_xy[:, 1], s=1)
+        ax.set_title(f"{name}: rate {rows[-1]['switch_rate_p50']:.2f}", fontsize=8)
+    _save(fig, out / "fig36.png")
+    plt.close(fig)
+    _write_text(out / "fig36.md", "# Figure 36: side switching near the obstacle\n\n"
+                "switch rate = side changes of the start→goal line between consecutive "
+                "nodes within 1.5 km of the unmapped obstacle / such nodes\n\n" + _table(rows))
+    return {"figure": "fig36", "rows": rows}
+
+
+def fig41(out: Path, seed: int, runs: int, clock: Clock) -> dict[str, Any]:
+    """Figures 41–44: the PDR-limited DDRRT (no map, no SDR, holonomic sphere r = 50 m) along
+    the academic route's waypoints, with an unmapped box on waypoint 3; `runs` seeds. Both
+    corrupted-sequence policies: keep the goal (Figure 43) and skip one waypoint (Figure 42).
+    The source reports 8 failures in 100 runs."""
+    plt = _figure()
+    case = academic_case("waypoint")
+    rows = []
+    fig, axes = plt.subplots(1, 3, figsize=(18, 4.5))
+    free_case = replace(case, unmapped=())
+    variants = [("no obstacle (Fig. 41)", free_case, CorruptionPolicy.KEEP_GOAL),
+                ("keep goal (Fig. 43)", case, CorruptionPolicy.KEEP_GOAL),
+                ("skip waypoint (Fig. 42)", case, CorruptionPolicy.SKIP_WAYPOINT)]
+    for ax, (label, c, policy) in zip(axes, variants, strict=True):
+        fails = 0
+        samples = []
+        first = None
+        for k in range(runs):
+            world = c.world()
+            params = DdrrtParams(total_samples=2000, airspeed_mps=50.0, step_s=2.0,
+                                 turn_radius_m=None, goal_tol_m=60.0, waypoint_tol_m=60.0,
+                                 corruption=policy, random_region=RandomRegion.DOMAIN,
+                                 use_sdr=False, time_indexed=False)
+            res = DDRRT(None, world, params, seed=seed + k).solve(
+                replace(c.problem(), route_cells=()), never_stop)
+            ok = res.status is PlanStatus.EXACT
+            fails += not ok
+            if ok:
+                samples.append(res.samples)
+            first = first or res
+        rows.append({"variant": label, "runs": runs, "failures": fails,
+                     "samples_p50": float(np.median(samples)) if samples else math.nan})
+        _ax_world(ax, c, cells=False)
+        if first is not None:
+            _draw_tree(ax, first.forest_xy, first.forest_parent, "#1f77b4")
+            if first.path is not None:
+                pth = first.path.sample(10.0)
+                ax.plot(pth[:, 0], pth[:, 1], c="c", lw=1.5)
+        ax.plot(*np.vstack([[case.start.x_m, case.start.y_m], case.waypoints]).T, "b.")
+        ax.set_title(f"{label}: {fails}/{runs} failures", fontsize=9)
+    _save(fig, out / "fig41.png")
+    plt.close(fig)
+    _write_text(out / "fig41.md", "# Figures 41–44: PDR-limited DDRRT\n\nSource: 8 failures "
+                "in 100 runs with the obstacle on waypoint 3.\n\n" + _table(rows))
+    return {"figure": "fig41", "rows": rows}
+
+
+def ddrrt_example(out: Path, case: Case, seed: int, clock: Clock, stem: str) -> dict[str, Any]:
+    """Figures 47–52 on `case`: one DDRRT run, its decision trace (PDR → SDR → reroute), the
+    SDR budget computation, a plot of the forest coloured by mode, and a table."""
+    plt = _figure()
+    world = case.world()
+    res = DDRRT(case.sta_map, world, case.ddrrt_params(), seed=seed,
+                router=RoutesRouter(case.sta_map)).solve(case.problem(), never_stop, clock)
+    fig, ax = plt.subplots(figsize=(12, 8))
+    _ax_world(ax, case)
+    sdr_spans = []
+    start_s = None
+    for e in res.events:
+        if e.kind is EventKind.ENTER_SDR:
+            start_s = e.sample
+        elif e.kind in (EventKind.SDR_BREACHED, EventKind.SDR_FAILED) and start_s is not None:
+            sdr_spans.append((start_s, e.sample))
+            start_s = None
+    in_sdr = np.zeros(res.nodes, bool)
+    for a, b in sdr_spans:
+        in_sdr |= (res.forest_sample > a) & (res.forest_sample <= b)
+    colors = np.where(in_sdr, "#1f77b4", "#2ca02c")
+    has = res.forest_parent >= 0
+    _draw_tree(ax, res.forest_xy, res.forest_parent, list(colors[has]), 0.6)
+    if res.collisions.size:
+        from matplotlib.collections import LineCollection
+
+        ax.add_collection(LineCollection(res.collisions, colors="#d62728", linewidths=0.8))
+    ax.plot(*np.vstack([[case.start.x_m, case.start.y_m], case.waypoints]).T, "k.--", lw=0.6)
+    if res.path is not None:
+        pth = res.path.sample(10.0)
+        ax.plot(pth[:, 0], pth[:, 1], c="c", lw=2)
+    ax.set_title(f"{case.description}: {res.status.value}, {res.samples} seeds, "
+                 f"{res.nodes} nodes (green PDR, blue SDR, red collisions)", fontsize=9)
+    _save(fig, out / f"{stem}.png")
+    plt.close(fig)
+    rows = [{"sample": e.sample, "event": e.kind.value, "detail": e.detail}
+            for e in res.events if e.kind is not EventKind.WAYPOINT_REACHED]
+    budgets = [e.budget.describe() for e in res.events if e.budget is not None
+               and e.kind is EventKind.ENTER_SDR]
+    clearance = (case.truth_clearance_m(res.path.sample(5.0)[:, :2],
+                                        res.path.sample(5.0)[:, 2])
+                 if res.path is not None else math.nan)
+    lines = [f"# {case.description}\n", f"status: {res.status.value}; seeds {res.samples}; "
+             f"nodes {res.nodes}; checks {res.checks}; trees {res.state.n_trees}; "
+             f"path {res.path.length_m if res.path else math.nan:.0f} m; "
+             f"ground-truth clearance {clearance:.1f} m (radius {case.radius_m:g} m)\n",
+             f"planned route: {list(case.route)}\n", "## SDR budgets (B4)\n",
+             *[f"- {b}" for b in budgets], "", "## Decision trace\n", _table(rows)]
+    _write_text(out / f"{stem}.md", "\n".join(lines))
+    return {"figure": stem, "status": res.status.value, "events": rows, "budgets": budgets,
+            "route": list(res.route), "samples": res.samples, "nodes": res.nodes,
+            "checks": res.checks, "clearance_m": clearance}
+
+
+def curvature_ok(xy: np.ndarray, turn_radius_m: float | None) -> bool:
+    """Shorthand used by tests: the sampled path's discrete curvature ≤ 1/R."""
+    return flyable(xy, turn_radius_m) and bool(np.all(np.isfinite(menger_curvature(xy))))

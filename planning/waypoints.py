@@ -247,25 +247,31 @@ def route_options(sta_map: StaMap, world: CollisionWorld, start_xy: Sequence[flo
                   rank_by: RankBy = RankBy.LENGTH, graph: RouteGraph | None = None,
                   simplify: str = "visibility", exclude_cells: Sequence[int] = (),
                   exclude_portals: Sequence[int] = (), dfs: DfsLimits | None = None,
-                  simplify_world: CollisionWorld | None = None) -> tuple[RouteOption, ...]:
-    """Ranked alternatives from `start_xy` to `goal_xy` at `alt_amsl_m` (its layer).
+                  simplify_world: CollisionWorld | None = None,
+                  goal_alt_amsl_m: float | None = None) -> tuple[RouteOption, ...]:
+    """Ranked alternatives from `start_xy` at `alt_amsl_m` to `goal_xy` at
+    `goal_alt_amsl_m` (default: the same altitude), each in the layer of its altitude.
 
     The cell routes are the k shortest simple paths (Yen), or with `dfs` the seed's DFS
-    listing bounded by `dfs` (the k cheapest of what it listed are kept; `dfs.result` of
-    the listing is appended to `dfs.results`). `simplify_world` (default `world`) judges
-    the shortcuts of the visibility simplification: a world with a larger radius keeps the
-    simplified legs that much farther from the obstacles than the map's inflation.
+    listing bounded by `dfs` (the k cheapest of what it listed are kept; the listing is
+    appended to `dfs.results`). `simplify_world` (default `world`) judges the shortcuts of
+    the visibility simplification: a world with a larger radius keeps the simplified legs
+    that much farther from the obstacles than the map's inflation. A goal on another layer
+    needs a `graph` with a `ClimbCone` built with `alt_by_layer` = these altitudes.
 
     Raises `EndpointError` naming the altitude, or which point is outside the map or not
     free; returns an empty tuple when no route exists."""
-    layer = sta_map.layer_of_altitude(alt_amsl_m)
-    if layer is None:
-        bounds = ", ".join(f"[{la.z_lo_m:g}, {la.z_hi_m:g}]" for la in sta_map.layers)
-        raise EndpointError(f"altitude {alt_amsl_m:g} m AMSL is in no layer of the map "
-                            f"({bounds})")
+    goal_alt = float(alt_amsl_m if goal_alt_amsl_m is None else goal_alt_amsl_m)
+    bounds = ", ".join(f"[{la.z_lo_m:g}, {la.z_hi_m:g}]" for la in sta_map.layers)
+    layers = []
+    for z in (float(alt_amsl_m), goal_alt):
+        la = sta_map.layer_of_altitude(z)
+        if la is None:
+            raise EndpointError(f"altitude {z:g} m AMSL is in no layer of the map ({bounds})")
+        layers.append(la)
     pts = np.array([start_xy, goal_xy], float)
-    free = world.points_free(np.column_stack([pts, np.full(2, float(alt_amsl_m))]))
-    cells = locate_cells(sta_map, pts, layer)
+    free = world.points_free(np.column_stack([pts, [float(alt_amsl_m), goal_alt]]))
+    cells = [int(locate_cells(sta_map, pts[i:i + 1], layers[i])[0]) for i in (0, 1)]
     for name, i in (("start", 0), ("goal", 1)):
         x, y = pts[i]
         xmin, ymin, xmax, ymax = sta_map.domain
@@ -275,24 +281,32 @@ def route_options(sta_map: StaMap, world: CollisionWorld, start_xy: Sequence[flo
                                 f"({xmin:.0f}..{xmax:.0f}, {ymin:.0f}..{ymax:.0f}) m",
                                 name, where)
         if not free[i] or cells[i] < 0:
-            raise EndpointError(f"{name} {where} at {alt_amsl_m:g} m AMSL is inside an "
-                                f"obstacle of layer {layer} (or its safety margin)", name,
-                                where)
+            raise EndpointError(f"{name} {where} at {(alt_amsl_m, goal_alt)[i]:g} m AMSL is "
+                                f"inside an obstacle of layer {layers[i]} (or its safety "
+                                f"margin)", name, where)
+    layer, goal_layer = layers
+    if goal_layer != layer and (graph is None or not graph.climb_checks):
+        raise ValueError(f"the goal is on layer {goal_layer}, the start on {layer}: pass a "
+                         f"RouteGraph built with a ClimbCone")
+    alts = layer_altitudes(sta_map, alt_amsl_m, layer)
+    alts[goal_layer] = alts[goal_layer] if goal_layer == layer else goal_alt
+    if graph is not None and graph.climb_checks:
+        for la in {layer, goal_layer}:
+            if graph.alt_by_layer[la] != alts[la]:
+                raise ValueError(f"the route graph's climbs were checked at "
+                                 f"{graph.alt_by_layer[la]} m on layer {la}, the route flies "
+                                 f"at {alts[la]} m: build it with alt_by_layer=… these "
+                                 f"altitudes")
     g = graph if graph is not None else RouteGraph(sta_map, [layer])
     if dfs is None:
-        routes = g.k_shortest(int(cells[0]), int(cells[1]), k, exclude_cells=exclude_cells,
+        routes = g.k_shortest(cells[0], cells[1], k, exclude_cells=exclude_cells,
                               exclude_portals=exclude_portals)
     else:
-        res = g.all_simple_paths(int(cells[0]), int(cells[1]), max_paths=dfs.max_paths,
+        res = g.all_simple_paths(cells[0], cells[1], max_paths=dfs.max_paths,
                                  time_limit_s=dfs.time_limit_s, clock=dfs.clock,
                                  exclude_cells=exclude_cells, exclude_portals=exclude_portals)
         dfs.results.append(res)
         routes = tuple(sorted(res.routes, key=lambda r: r.cost_m)[:k])
-    alts = layer_altitudes(sta_map, alt_amsl_m, layer)
-    if graph is not None and graph.climb_checks and graph.alt_by_layer[layer] != alts[layer]:
-        raise ValueError(f"the route graph's climbs were checked from "
-                         f"{graph.alt_by_layer[layer]} m on layer {layer}, the route flies at "
-                         f"{alt_amsl_m} m: build it with alt_by_layer=layer_altitudes(...)")
     options = []
     for route in routes:
         raw = route_waypoints(sta_map, route, alts, start_xy=pts[0], goal_xy=pts[1], graph=g)

@@ -49,6 +49,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="goal position (degrees)")
     p.add_argument("--alt", type=float, required=True, help="cruise altitude, metres AMSL "
                    "(selects the layer)")
+    p.add_argument("--to-alt", type=float, default=None, metavar="M",
+                   help="goal altitude, metres AMSL (default --alt); on another layer the "
+                        "route changes layers through the climb cone")
     p.add_argument("--k", type=int, default=5, help="alternatives to compute (default 5)")
     p.add_argument("--rank", choices=["length", "safety"], default="length",
                    help="rank by path length or by the swept safety circle")
@@ -122,6 +125,9 @@ def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[st
         raise UserError(f"--max-climb {args.max_climb}: must be in (0, 45) degrees")
     if not math.isfinite(args.alt):
         raise UserError(f"--alt {args.alt}: must be a finite altitude in metres AMSL")
+    goal_alt = args.alt if args.to_alt is None else args.to_alt
+    if not math.isfinite(goal_alt):
+        raise UserError(f"--to-alt {goal_alt}: must be a finite altitude in metres AMSL")
     if not (math.isfinite(args.margin) and args.margin >= 0):
         raise UserError(f"--margin {args.margin}: must be ≥ 0 metres")
     sta = load_map(args.map)
@@ -141,10 +147,33 @@ def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[st
         if args.dfs_max_paths < 1 or not (math.isfinite(args.dfs_time) and args.dfs_time > 0):
             raise UserError("--dfs-max-paths must be ≥ 1 and --dfs-time > 0")
         dfs = DfsLimits(args.dfs_max_paths, args.dfs_time, time.monotonic)
+    layer = sta.layer_of_altitude(args.alt)
+    goal_layer = sta.layer_of_altitude(goal_alt)
+    common = {"k": args.k, "rank_by": rank, "simplify": args.simplify, "dfs": dfs,
+              "simplify_world": shortcut_world, "goal_alt_amsl_m": goal_alt}
+
+    def multi_layer_graph() -> Any:
+        alts = layer_altitudes(sta, args.alt, layer)
+        if goal_layer is not None and goal_layer != layer:
+            alts[goal_layer] = goal_alt
+        cone = ClimbCone(args.airspeed, math.radians(args.max_climb))
+        return RouteGraph(sta, cone=cone, world=world, alt_by_layer=alts)
+
+    changed = False
     try:
-        options = list(route_options(sta, world, start_xy, goal_xy, args.alt, k=args.k,
-                                     rank_by=rank, simplify=args.simplify, dfs=dfs,
-                                     simplify_world=shortcut_world))
+        if layer is not None and goal_layer is not None and goal_layer != layer:
+            if args.no_layer_change:
+                raise UserError(f"--to-alt {goal_alt:g} m is on layer {goal_layer}, --alt on "
+                                f"{layer}: that needs a layer change (--no-layer-change)")
+            options = list(route_options(sta, world, start_xy, goal_xy, args.alt,
+                                         graph=multi_layer_graph(), **common))
+            changed = bool(options)
+        else:
+            options = list(route_options(sta, world, start_xy, goal_xy, args.alt, **common))
+            if not options and not args.no_layer_change and len(sta.layers) > 1:
+                options = list(route_options(sta, world, start_xy, goal_xy, args.alt,
+                                             graph=multi_layer_graph(), **common))
+                changed = bool(options)
     except EndpointError as exc:
         ll = {"start": f"{slat:.6f},{slon:.6f}", "goal": f"{glat:.6f},{glon:.6f}"}
         msg = str(exc)
@@ -152,16 +181,6 @@ def _plan_routes(args: argparse.Namespace) -> tuple[Any, Any, list[Any], dict[st
             msg = msg.replace(f"{exc.which} {exc.where}",
                               f"{exc.which} {ll[exc.which]} (local {exc.where[1:-3]} m)", 1)
         raise UserError(f"{args.map}: {msg}") from None
-    layer = sta.layer_of_altitude(args.alt)
-    changed = False
-    if not options and not args.no_layer_change and len(sta.layers) > 1:
-        cone = ClimbCone(args.airspeed, math.radians(args.max_climb))
-        graph = RouteGraph(sta, cone=cone, world=world,
-                           alt_by_layer=layer_altitudes(sta, args.alt, layer))
-        options = list(route_options(sta, world, start_xy, goal_xy, args.alt, k=args.k,
-                                     rank_by=rank, simplify=args.simplify, graph=graph,
-                                     dfs=dfs, simplify_world=shortcut_world))
-        changed = bool(options)
     if not options:
         hint = "" if args.no_layer_change else " nor through other layers"
         raise NoRouteError(f"{args.map}: no route from {slat:.6f},{slon:.6f} to "

@@ -269,3 +269,25 @@ def test_route_by_dfs_listing_and_with_a_margin(two_hills: Path,
     assert code == 0 and json.loads(out)["routes"], err
     code, _, err = _run(capsys, *base, "--margin", "-1")
     assert code == 2 and "--margin -1" in err
+
+
+def test_goal_on_another_layer_climbs_to_it(two_hills: Path, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["--from", _ll(-2500, 0), "--to", _ll(2500, 0), "--alt", "1150", "--to-alt",
+            "1500", "--max-climb", "15"]
+    code, out, err = _run(capsys, "route", str(two_hills), *base, "--json")
+    assert code == 0, err
+    best = json.loads(out)["routes"][0]
+    assert best["layer_changes"] == 1
+    assert best["waypoints"][0]["alt_amsl_m"] == 1150.0
+    assert best["waypoints"][-1]["alt_amsl_m"] == 1500.0
+    assert best["cells"][0]["layer"] == 0 and best["cells"][-1]["layer"] == 1
+    code, out, err = _run(capsys, "mission", str(two_hills), *base, "--airspeed", "22",
+                          "--max-bank", "35", "-o", str(tmp_path / "m.plan"))
+    assert code == 0, err
+    m = read_mission(tmp_path / "m.plan")
+    assert m.items[-1].alt_m == 1500.0
+    code, _, err = _run(capsys, "route", str(two_hills), *base, "--no-layer-change")
+    assert code == 2 and "needs a layer change" in err
+    code, _, err = _run(capsys, "route", str(two_hills), *base[:-4], "--to-alt", "9000")
+    assert code == 2 and "altitude 9000 m AMSL is in no layer" in err

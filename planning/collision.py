@@ -192,7 +192,8 @@ class CollisionWorld:
                           and geom[:, 1].max() <= xmax - inflation + slack
                           and geom[:, 2:].min() >= ymin + inflation - slack
                           and geom[:, 2:].max() <= ymax - inflation + slack)
-                wall_margin_m = inflation if inside else 0.0
+                # A larger radius than the map's moves the wall in as it grows obstacles.
+                wall_margin_m = max(inflation, float(radius_m)) if inside else 0.0
         layers = [LayerSpec(float(la.z_lo_m), float(la.z_hi_m), la.obstacles)
                   for la in sta_map.layers]  # type: ignore[attr-defined]
         return cls(tuple(sta_map.domain), layers, radius_m,  # type: ignore[attr-defined]

@@ -290,6 +290,9 @@ def test_world_from_a_built_map_infers_the_wall() -> None:
     assert w.points_free(pts).tolist() == [False, True, False, False]
     c = np.column_stack([sta.cell_centroid, np.full(sta.n_cells, 150.0)])
     assert w.points_free(c).all()
+    wider = CollisionWorld.from_map(sta, R + 30.0)
+    assert wider.wall_margin_m == R + 30.0
+    assert not wider.points_free(np.array([[R + 10.0, 300.0, 150.0]]))[0]
 
 
 @settings(max_examples=40, deadline=None)

@@ -392,7 +392,8 @@ def shortest_length_m(start: Sequence[float], goal: Sequence[float], radius_m: f
     The metric a planner needs (what OMPL's `DubinsStateSpace.distance` returns).
     """
     r = _check_radius(radius_m)
-    words = _words_normalised(*_normalise(start, goal, r))
+    s, g = _check_pose(start, "start"), _check_pose(goal, "goal")
+    words = _words_normalised(*_normalise(s, g, r))
     return r * min(t + p + q for _, t, p, q in words)
 
 

@@ -230,6 +230,10 @@ def test_bad_arguments_name_the_value() -> None:
             D.shortest((0, 0, 0), (1, 1, 1), bad)
     with pytest.raises(ValueError, match="goal"):
         D.shortest((0, 0, 0), (1, math.nan, 1), 1.0)
+    with pytest.raises(ValueError, match="start"):
+        D.shortest_length_m((0, math.inf, 0), (1, 1, 1), 1.0)
+    assert D.shortest_length_m((0, 0, 0), (30, 10, 2.0), 5.0) == pytest.approx(
+        D.shortest((0, 0, 0), (30, 10, 2.0), 5.0).length_m)
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         D.shortest_batch(np.zeros((4, 2)), np.zeros((4, 2)), 1.0)
     with pytest.raises(ValueError, match="CSC"):

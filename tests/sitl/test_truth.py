@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sitl.sensors import (
     DetectionSheet,
@@ -354,3 +356,64 @@ def test_terrain_hides_obstacles_behind_a_ridge(tmp_path) -> None:  # type: igno
         up = -c.z_m
         horiz = math.hypot(c.x_m, c.y_m)
         assert up / horiz > (400.0 - 350.0) / 460.0 - 0.01  # above the crest's sight line
+
+
+# --- properties (hypothesis) ----------------------------------------------------------------
+
+
+@st.composite
+def prisms(draw):  # type: ignore[no-untyped-def]
+    """A cylinder or a star-shaped (possibly non-convex) polygon prism near the origin."""
+    z0 = draw(st.floats(0.0, 300.0))
+    z1 = z0 + draw(st.floats(5.0, 300.0))
+    cx, cy = draw(st.floats(-50, 50)), draw(st.floats(-50, 50))
+    if draw(st.booleans()):
+        return Obstacle("c", 1, z0, z1, center_m=(cx, cy), radius_m=draw(st.floats(1.0, 60.0)))
+    n = draw(st.integers(3, 9))
+    radii = draw(st.lists(st.floats(5.0, 60.0), min_size=n, max_size=n))
+    ang = np.sort(np.asarray(draw(st.lists(st.floats(0, 2 * math.pi), min_size=n, max_size=n,
+                                            unique=True))))
+    if np.min(np.diff(np.r_[ang, ang[0] + 2 * math.pi])) < 0.05:
+        ang = np.arange(n) * 2 * math.pi / n
+    verts = tuple((cx + r * math.cos(a), cy + r * math.sin(a)) for r, a in zip(radii, ang,
+                                                                               strict=True))
+    return Obstacle("p", 1, z0, z1, vertices_m=verts)
+
+
+points = st.tuples(st.floats(-150, 150), st.floats(-150, 150), st.floats(-100, 700))
+
+
+@settings(max_examples=60, deadline=None)
+@given(prisms(), st.lists(points, min_size=2, max_size=20))
+def test_signed_distance_is_1_lipschitz_and_scalar_equals_vector(obs: Obstacle, pts) -> None:  # type: ignore[no-untyped-def]
+    p = np.asarray(pts, float)
+    vec = obs.signed_distance_m(p[:, 0], p[:, 1], p[:, 2])
+    sca = np.array([obs.signed_distance_at(*q) for q in p])
+    assert vec == pytest.approx(sca, abs=1e-9)
+    gap = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+    assert np.all(np.abs(sca[:, None] - sca[None, :]) <= gap + 1e-9)
+    for q, d in zip(p, sca, strict=True):
+        assert obs.lower_bound_distance_at(*q) <= d + 1e-9
+        if d > 0:
+            c = obs.closest_point_m(*q)
+            assert math.dist(c, q) == pytest.approx(d, abs=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(prisms(), points, points)
+def test_truth_never_misses_a_segment_that_enters_a_prism(obs: Obstacle, a, b) -> None:  # type: ignore[no-untyped-def]
+    pa, pb = np.asarray(a, float), np.asarray(b, float)
+    f = np.linspace(0.0, 1.0, 20001)
+    dense = pa + (pb - pa) * f[:, None]
+    sd = obs.signed_distance_m(dense[:, 0], dense[:, 1], dense[:, 2])
+    mon = TruthMonitor(FRAME, None, [obs], [], 0.0, segment_spacing_m=0.01)
+    mon.update(0.0, *pa)
+    mon.update(1.0, *pb)
+    v = mon.verdict()
+    step = float(np.linalg.norm(pb - pa)) / 20000
+    if sd.min() < -step:  # clearly enters (deeper than the dense sampling step)
+        assert v.collided
+    if sd.min() > 0.05:
+        assert not v.collided
+        # The reported minimum is within the search tolerance of the true one.
+        assert v.obstacles[0].min_distance_m == pytest.approx(sd.min(), abs=0.06 + step)

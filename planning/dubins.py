@@ -27,6 +27,7 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -235,7 +236,8 @@ class DubinsPath:
 
     `segment_lengths_m` are the lengths of the three segments (a zero-length segment is
     kept, so the word stays readable); `radii_m` the radius of each segment (the line's is
-    inf). The curvature is bounded by `max_curvature_per_m` = 1 / min radius.
+    inf). The curvature is bounded by `max_curvature_per_m` = 1 / min radius. The
+    `primitives` are built on first use (most scalar queries only need the length).
     """
 
     start: tuple[float, float, float]
@@ -243,7 +245,11 @@ class DubinsPath:
     word: Word
     segment_lengths_m: tuple[float, float, float]
     radii_m: tuple[float, float, float]
-    primitives: tuple[Primitive, ...]
+
+    @cached_property
+    def primitives(self) -> tuple[Primitive, ...]:
+        """Arc / line / arc chained from `start` (an immutable tuple, computed once)."""
+        return _chain(self.start, self.word.turns, self.segment_lengths_m, self.radii_m)
 
     @property
     def length_m(self) -> float:
@@ -351,8 +357,7 @@ def _check_pose(pose: Sequence[float], name: str) -> tuple[float, float, float]:
 def _build(start: tuple[float, float, float], goal: tuple[float, float, float], word: Word,
            lengths_m: tuple[float, float, float], radii_m: tuple[float, float, float]
            ) -> DubinsPath:
-    prims = _chain(start, word.turns, lengths_m, radii_m)
-    return DubinsPath(start, goal, word, lengths_m, radii_m, prims)
+    return DubinsPath(start, goal, word, lengths_m, radii_m)
 
 
 def all_paths(start: Sequence[float], goal: Sequence[float],
@@ -553,8 +558,8 @@ def path_from_params(start: Sequence[float], word: int, params_m: Sequence[float
     w = Word(int(word))
     lengths = (float(params_m[0]), float(params_m[1]), float(params_m[2]))
     radii = (r, math.inf, r) if w.is_csc else (r, r, r)
-    prims = _chain(s, w.turns, lengths, radii)
-    return DubinsPath(s, prims[-1].end_pose, w, lengths, radii, prims)
+    end = _chain(s, w.turns, lengths, radii)[-1].end_pose
+    return DubinsPath(s, end, w, lengths, radii)
 
 
 # --------------------------------------------------------------------------- unequal radii

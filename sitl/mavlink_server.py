@@ -76,6 +76,11 @@ MISSION_STATE_COMPLETE = 5
 ADSB_FLAGS_VALID = 1 | 2 | 4 | 8 | 16  # coords, altitude, heading, velocity, callsign
 ADSB_ALTITUDE_TYPE_GEOMETRIC = 1
 
+# MAV_SYS_STATUS_SENSOR bits: gyro, accel, mag, baro, airspeed, GPS, rate and attitude
+# control, altitude and position control, motor outputs, AHRS
+SENSORS_PRESENT = 1 | 2 | 4 | 8 | 16 | 32 | 1024 | 2048 | 8192 | 16384 | 32768 | 2_097_152
+SENSOR_GEOFENCE = 1_048_576
+
 CAP_MISSION_FLOAT = 1
 CAP_PARAM_FLOAT = 2
 CAP_MISSION_INT = 4
@@ -381,9 +386,11 @@ class MavlinkServer:
         if msg_id is Msg.EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(0, 0)
         if msg_id is Msg.SYS_STATUS:
-            sensors = 0x0020_FC2F  # gyro, accel, mag, baro, gps, diff-pressure, rate/attitude
-            return mav.sys_status_encode(sensors, sensors, sensors, 100, 12_600, -1, 100,
-                                         0, 0, 0, 0, 0, 0)
+            # GEOFENCE is reported healthy (no breach) but not present, as ArduPilot does;
+            # ground stations read a missing health bit as a fence breach
+            return mav.sys_status_encode(SENSORS_PRESENT, SENSORS_PRESENT,
+                                         SENSORS_PRESENT | SENSOR_GEOFENCE, 100, 12_600, -1,
+                                         100, 0, 0, 0, 0, 0, 0)
         s = snap if snap is not None else core.snapshot()
         if msg_id is Msg.SYSTEM_TIME:
             return mav.system_time_encode(int(time.time() * 1e6), s.time_boot_ms & 0xFFFFFFFF)

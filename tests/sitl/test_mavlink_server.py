@@ -516,3 +516,60 @@ def test_simple_core_flies_the_mission_in_auto_then_returns_home() -> None:
     assert store.reached_since(0) == (1, 2) and store.complete
     assert core.mode is PlaneMode.RTL, "ArduPlane goes home when the mission completes"
     assert core.snapshot().alt_amsl_m == pytest.approx(HOME.alt_amsl_m + 120.0, abs=1.0)
+
+
+# --- MAVProxy (optional: runs when the MAVProxy package is installed) -------------------------
+def test_mavproxy_reads_the_mission(tmp_path: Path) -> None:
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("MAVProxy") is None:
+        pytest.skip("MAVProxy is not installed (pip install mavproxy)")
+    core = SimpleCore(HOME)
+    for i in range(1, 4):
+        core.mission.append(replace_item(core.mission.items[0], seq=i, frame=3,
+                                         x=core.mission.items[0].x + 1000 * i, z=100.0 + i))
+    server = MavlinkServer(core, "udpin:127.0.0.1:0", clock=time.monotonic)
+    address = server.local_address
+    assert address is not None
+    out_path = tmp_path / "mission.txt"
+    log_path = tmp_path / "mavproxy.log"
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpout:127.0.0.1:{address[1]}",
+             f"--state-basedir={tmp_path}"], stdin=subprocess.PIPE, stdout=log,
+            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        asked = False
+        deadline = time.monotonic() + 30.0
+        last = time.monotonic()
+        while time.monotonic() < deadline and proc.poll() is None:
+            now = time.monotonic()
+            core.step(max(now - last, 1e-3))
+            last = now
+            server.poll(now)
+            time.sleep(0.01)
+            if not asked and "Detected vehicle 1:1" in log_path.read_text():
+                assert proc.stdin is not None
+                proc.stdin.write(f"wp save {out_path}\n")
+                proc.stdin.flush()
+                asked = True
+            if out_path.exists() and len(out_path.read_text().splitlines()) == 5:
+                break
+        rows = [ln.split("\t") for ln in out_path.read_text().splitlines()[1:]] \
+            if out_path.exists() else []
+        assert len(rows) == 4, log_path.read_text()[-2000:]
+        assert [round(float(r[8]) * 1e7) for r in rows] == [it.x for it in core.mission.items]
+        assert [float(r[10]) for r in rows] == [HOME.alt_amsl_m, 101.0, 102.0, 103.0]
+        assert "fence breach" not in log_path.read_text()
+    finally:
+        if proc.poll() is None and proc.stdin is not None:
+            proc.stdin.write("exit\n")
+            proc.stdin.flush()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        server.close()

@@ -2,9 +2,11 @@
 
 In-process and in virtual time: the pure `sitl.mission_protocol.MissionProtocol` sits at one
 end (encoded and decoded with the MAVLink server's own codec and pymavlink), and a
-pymavlink-built ground-station peer (`MissionClient`, upload and download with retries, the
-way MAVSDK/QGroundControl drive the protocol) at the other. Every packet really goes through
-pymavlink's MAVLink 2 packer and parser, so a codec bug shows up here too.
+pymavlink-built ground-station peer (`MissionClient`: upload and download with retries) at
+the other. The client is more tolerant than MAVSDK (it survives INVALID_SEQUENCE acks and
+keeps answering late requests), so what these tests check is the autopilot side: whatever
+the link does, a transfer that reports success has the right mission. Every packet really
+goes through pymavlink's MAVLink 2 packer and parser, so a codec bug shows up here too.
 """
 
 from __future__ import annotations

@@ -344,3 +344,16 @@ def test_plot_writes_a_png_of_the_flight(example: Path, tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir() if p.suffix == ".png"] == ["f.png"]
     with pytest.raises(ValueError, match="non-empty"):
         plot_flight(tmp_path / "g.png", terrain=None, track_xyz_t=np.zeros((0, 4)))
+
+
+@pytest.mark.network
+def test_bench_sitl_runs_and_reports(tmp_path: Path) -> None:
+    """Smoke test of `strata bench sitl` (it measures; nothing here asserts a timing)."""
+    proc = subprocess.run([sys.executable, "-m", "strata", "bench", "sitl", "--sim-seconds",
+                           "5", "--jitter-seconds", "1", "--json"], capture_output=True,
+                          text=True, timeout=120, check=False, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout)
+    assert res["full (truth + sensors)"]["sim_s"] == pytest.approx(5.0)
+    jit = res["telemetry_jitter_50hz"]
+    assert "error" in jit or jit["messages"] >= 20

@@ -189,7 +189,7 @@ def _num(value: object, path: str, where: str, *, allow_null: bool = True) -> fl
 
 def _int(value: object, path: str, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int | float) or \
-            float(value) != int(value):
+            not math.isfinite(value) or float(value) != int(value):
         raise InputFileError(f"{path}: {where} must be an integer, got {value!r}")
     return int(value)
 

@@ -93,6 +93,14 @@ def test_malformed_files_give_one_line_naming_file_and_field(name: str, field: s
     assert "\n" not in msg
 
 
+def test_non_finite_integer_fields_are_rejected(tmp_path: Path) -> None:
+    doc = json.loads((PLANS / "qgroundcontrol_sample.plan").read_text())
+    doc["mission"]["firmwareType"] = float("nan")
+    (tmp_path / "nan.plan").write_text(json.dumps(doc))  # json writes the NaN literal
+    with pytest.raises(InputFileError, match="mission.firmwareType must be an integer"):
+        read_mission(tmp_path / "nan.plan")
+
+
 def test_missing_file_and_unknown_extension(tmp_path: Path) -> None:
     with pytest.raises(InputFileError, match="no such mission file"):
         read_mission(tmp_path / "absent.plan")
@@ -167,3 +175,59 @@ def test_items_are_renumbered_on_write(tmp_path: Path) -> None:
     assert [it.seq for it in back.items] == [1, 2]
     with pytest.raises(InputFileError, match="latitude 95"):
         Mission.from_positions((0.0, 0.0, 0.0), [(95.0, 0.0, 10.0)])
+
+
+_JUNK = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                  st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5),
+                  st.lists(st.integers(), max_size=8), st.dictionaries(st.text(max_size=3),
+                                                                       st.integers(), max_size=2))
+
+
+def _paths(obj: object, prefix: tuple = ()) -> list[tuple]:  # type: ignore[type-arg]
+    out = [prefix]
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out += _paths(v, (*prefix, k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out += _paths(v, (*prefix, i))
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_a_mutated_plan_is_read_or_rejected_in_one_line(
+        tmp_path_factory: pytest.TempPathFactory, data: st.DataObject) -> None:
+    doc = json.loads((PLANS / "qgroundcontrol_sample.plan").read_text())
+    paths = [p for p in _paths(doc) if p]
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(paths))
+        parent = doc
+        try:
+            for key in path[:-1]:
+                parent = parent[key]
+            if data.draw(st.booleans()) and isinstance(parent, dict):
+                parent.pop(path[-1], None)
+            else:
+                parent[path[-1]] = data.draw(_JUNK)
+        except (KeyError, IndexError, TypeError):
+            continue
+    f = tmp_path_factory.mktemp("fuzz") / "m.plan"
+    f.write_text(json.dumps(doc))
+    try:
+        read_mission(f)
+    except InputFileError as exc:
+        assert str(exc).startswith(str(f)) and "\n" not in str(exc)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=40), st.integers(0, 180))
+def test_corrupted_waypoints_are_read_or_rejected_in_one_line(
+        tmp_path_factory: pytest.TempPathFactory, junk: bytes, at: int) -> None:
+    raw = (PLANS / "mission_planner_sample.waypoints").read_bytes()
+    f = tmp_path_factory.mktemp("fuzz") / "m.waypoints"
+    f.write_bytes(raw[:at] + junk + raw[at + len(junk):])
+    try:
+        read_mission(f)
+    except InputFileError as exc:
+        assert str(exc).startswith(str(f)) and "\n" not in str(exc)

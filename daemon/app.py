@@ -303,7 +303,9 @@ class Daemon:
             return  # the revision reads the mission back itself
         self._transfer = Download(self.link, self._clock, window=16,
                                   target_system=self.keeper.target_system,
-                                  target_component=self.keeper.target_component)
+                                  target_component=self.keeper.target_component,
+                                  own_system=self.cfg.mavlink.system_id,
+                                  own_component=self.cfg.mavlink.component_id)
         self._transfer.start()
 
     # -- periodic work ---------------------------------------------------------------------
@@ -496,7 +498,8 @@ class Daemon:
             self.link, self._clock, last_good=self.mission, target=target,
             current_seq=lambda: self.telemetry.current_seq or 0,
             target_system=self.keeper.target_system,
-            target_component=self.keeper.target_component, read_first=not fresh)
+            target_component=self.keeper.target_component, read_first=not fresh,
+            own_system=self.cfg.mavlink.system_id, own_component=self.cfg.mavlink.component_id)
         self._commands += 1
         self._transfer.start()
 

@@ -97,7 +97,8 @@ class Transfer:
 
     def __init__(self, sender: Sender, clock: Clock, *, target_system: int,
                  target_component: int, timeout_s: float = PROTOCOL_TIMEOUT_S,
-                 max_retries: int = MAX_RETRIES) -> None:
+                 max_retries: int = MAX_RETRIES, own_system: int | None = None,
+                 own_component: int | None = None) -> None:
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         if max_retries < 0:
@@ -106,6 +107,7 @@ class Transfer:
         self._clock = clock
         self.target_system = target_system
         self.target_component = target_component
+        self._own = (own_system, own_component)
         self._timeout_s = timeout_s
         self._max_retries = max_retries
         self._deadline = float("inf")
@@ -131,7 +133,18 @@ class Transfer:
             return
         if msg.get_srcSystem() != self.target_system:
             return
+        if not self._addressed_to_us(msg):
+            self._ignored += 1  # the autopilot answering another GCS on a shared link
+            return
         self._on_message(msg)
+
+    def _addressed_to_us(self, msg: Any) -> bool:
+        sysid, compid = self._own
+        if sysid is None:
+            return True
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, sysid) and (compid is None or tc in (0, compid))
 
     def poll(self) -> None:
         """Check the timeout: resend the last message, or give up after the retries."""
@@ -657,11 +670,13 @@ class MissionRevision:
                  MissionItem], current_seq: Callable[[], int], target_system: int,
                  target_component: int, set_current: int | None = None,
                  timeout_s: float = PROTOCOL_TIMEOUT_S, max_retries: int = MAX_RETRIES,
-                 read_first: bool = True, download_window: int = 16) -> None:
+                 read_first: bool = True, download_window: int = 16,
+                 own_system: int | None = None, own_component: int | None = None) -> None:
         self._sender = sender
         self._clock = clock
         self._kw = dict(target_system=target_system, target_component=target_component,
-                        timeout_s=timeout_s, max_retries=max_retries)
+                        timeout_s=timeout_s, max_retries=max_retries, own_system=own_system,
+                        own_component=own_component)
         self.last_good = tuple(last_good)
         self.target = make_mission(target)
         self._current_seq = current_seq

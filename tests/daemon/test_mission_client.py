@@ -284,3 +284,16 @@ def test_windowed_download_takes_items_in_any_order_and_rerequests_the_missing()
     for seq in (5, 4, 3, 1):
         dl.handle(wire(m[seq].to_message(enc, 255, 190)))
     assert dl.status is TransferStatus.DONE and dl.mission == m
+
+
+def test_answers_addressed_to_another_gcs_are_ignored() -> None:
+    clock, tx, wire = FakeClock(), Recorder(), Wire()
+    m = mission(2)
+    dl = Download(tx, clock, own_system=255, own_component=195, **KW)
+    dl.start()
+    dl.handle(wire(mavlink.MAVLink_mission_count_message(245, 190, 9)))  # for a GCS
+    assert dl.statistics().ignored_messages == 1 and len(tx.sent) == 1
+    dl.handle(wire(mavlink.MAVLink_mission_count_message(255, 195, 2)))
+    for it in m:
+        dl.handle(wire(it.to_message(mavlink.MAVLink(None), 255, 195)))
+    assert dl.mission == m

@@ -113,3 +113,75 @@ def test_a_map_that_does_not_cover_the_mission_is_refused(tmp_path: Path) -> Non
         with pytest.raises(UserError, match="does not cover mission item"), running(d):
             wait_until(lambda: records(tmp_path, "refuse"), 15, "refusal")
     assert records(tmp_path)[-1]["kind"] == "stop"
+
+
+MAVSDK_CHILD = r"""
+import json, os, sys, time
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.mission_raw import MissionRaw
+port, trigger = int(sys.argv[1]), sys.argv[2]
+sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+out = {}
+try:
+    sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
+    system = sdk.first_autopilot(10.0)
+    out["discovered"] = system is not None
+    print("connected", flush=True)
+    t_end = time.monotonic() + 40
+    while not os.path.exists(trigger) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    if system is not None:
+        items = MissionRaw(system).download_mission()
+        out["items"] = [[it.seq, it.command, it.x, it.y, round(it.z, 3)] for it in items]
+finally:
+    sdk.destroy()
+print(json.dumps(out), flush=True)
+"""
+
+
+def test_mavsdk_on_the_same_sitl_sees_the_revised_mission(tmp_path: Path) -> None:
+    pytest.importorskip("mavsdk")
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    sta_map = _map()
+    trigger = tmp_path / "go"
+    with SitlProcess(duration_s=90) as sitl:
+        child = subprocess.Popen([sys.executable, "-c", MAVSDK_CHILD, str(sitl.port),
+                                  str(trigger)], cwd=REPO, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        try:
+            assert child.stdout is not None
+            assert "connected" in child.stdout.readline()
+            zport = free_udp_port()
+            cfg = config(sitl.connect, tmp_path, zenoh_port=zport)
+            d = Daemon(cfg, planner=DdrrtPort(sta_map, r_safe_m=463.0), sta_map=sta_map)
+            done = threading.Event()
+            d.on_upload = lambda result, elapsed: done.set()
+            with running(d), zenoh_peer(zport) as z:
+                wait_until(lambda: d.mission is not None and d._pose() is not None, 10,
+                           "mission and position")
+                x, y, alt = d._route_local()[1]
+                contact = json.dumps({"kind": "obstacle", "x_m": x, "y_m": y,
+                                      "alt_amsl_m": alt}).encode()
+
+                def uploaded() -> bool:
+                    z.put("strata/t1/contacts/in/lidar", contact)
+                    return done.is_set()
+
+                wait_until(uploaded, 20, "a revision upload")
+                revised = d.mission
+                trigger.write_text("go")
+                out, err = child.communicate(timeout=40)
+        finally:
+            if child.poll() is None:
+                os.kill(child.pid, 9)
+                child.wait(5)
+    seen = json.loads(out.strip().splitlines()[-1])
+    assert seen["discovered"], err[-2000:]
+    assert records(tmp_path, "upload")[0]["result"] == "accepted"
+    ours = [[it.seq, it.command, it.x_e7, it.y_e7, round(it.z_m, 3)] for it in revised]
+    assert seen["items"][1:] == ours[1:]  # item 0: home, as each reads it

@@ -291,3 +291,42 @@ def test_goal_on_another_layer_climbs_to_it(two_hills: Path, tmp_path: Path,
     assert code == 2 and "needs a layer change" in err
     code, _, err = _run(capsys, "route", str(two_hills), *base[:-4], "--to-alt", "9000")
     assert code == 2 and "altitude 9000 m AMSL is in no layer" in err
+
+
+@pytest.mark.slow
+def test_a_planned_canyon_mission_flies_clear_in_the_sitl(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The verdict comes from the SITL's own terrain truth (raw DEM raster), not from the
+    map: the aircraft flies every item of a mission planned through the Grand Canyon at
+    1500 m (rims above, canyon floor below) without touching the terrain."""
+    pytest.importorskip("sitl.scenario")
+    from sitl.scenario import build_simulation, load_scenario
+    from sta_maps.dem import build
+    from sta_maps.io import save
+    from sta_maps.terrain import read_dem
+
+    dem = shared_dem("grand_canyon")
+    sta = build(read_dem(dem), [(1215.8, 1680.3)], clearance_m=30.0, radius_m=100.0)
+    save(sta, tmp_path / "gc.sta")
+    plan = tmp_path / "gc.plan"
+    code, out, err = _run(capsys, "mission", str(tmp_path / "gc.sta"), "--from",
+                          "36.13579,-113.19632", "--to", "36.24036,-112.87469", "--alt",
+                          "1500", "--airspeed", "30", "--max-bank", "35", "-o", str(plan),
+                          "--json")
+    assert code == 0, err
+    summary = json.loads(out)
+    scenario = tmp_path / "gc.toml"
+    scenario.write_text(
+        f'name = "gc"\nduration_s = {summary["length_m"] / 30.0 * 1.25:.0f}\nstep_hz = 20.0\n'
+        f'[dem]\npath = "{dem}"\n[home]\nlat_deg = 36.13579\nlon_deg = -113.19632\n'
+        f'alt_amsl_m = 1500.0\n[start]\nalt_amsl_m = 1500.0\nheading_deg = 30.0\n'
+        f'airspeed_mps = 30.0\nmode = "AUTO"\n[mission]\nfile = "gc.plan"\n'
+        f'[guidance]\nwp_radius_m = 60.0\n[wind]\nspeed_mps = 0.0\n')
+    sc = load_scenario(scenario)
+    sim = build_simulation(sc)
+    sim.run(sc.duration_s)
+    reached = [e.data["seq"] for e in sim.events if e.kind == "reached"]
+    assert reached == list(range(1, summary["items"] + 1))
+    t_done = max(e.time_s for e in sim.events if e.kind == "reached")
+    hits = [e for e in sim.events if e.kind == "collision" and e.time_s <= t_done]
+    assert not hits, hits

@@ -403,10 +403,10 @@ class Leg:
 class Trajectory:
     """A sampled flyable trajectory: legs, the poses checked against the collision world.
 
-    `poses` (N, 4) are x_m, y_m, alt_amsl_m, ψ_rad at the planning spacing; they are what
-    was collision-checked. `ok` means every leg is Dubins or ODE *and* the checker found
-    every leg free; an unchecked trajectory (no checker) is never ok (`collision_checked`
-    is False).
+    `poses` (N, 4) are x_m, y_m, alt_amsl_m, ψ_rad at the planning spacing; the collision
+    check used samples `check_spacing_m` apart (≤ the planning spacing). `ok` means every
+    leg is Dubins or ODE *and* the checker found every leg free; an unchecked trajectory
+    (no checker) is never ok (`collision_checked` is False).
     """
 
     legs: tuple[Leg, ...]
@@ -415,6 +415,7 @@ class Trajectory:
     max_bank_rad: float
     spacing_m: float
     collision_checked: bool
+    check_spacing_m: float
     poses: np.ndarray = field(repr=False)
 
     @property
@@ -537,8 +538,8 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
                     correct_legs: bool = True, n_banks: int | None = None,
                     ode_phases: int = 1,
                     bridge_tolerance_m: float | None = None,
-                    on_failure: OnConditionFailure = OnConditionFailure.ODE_BRIDGE
-                    ) -> Trajectory:
+                    on_failure: OnConditionFailure = OnConditionFailure.ODE_BRIDGE,
+                    sagitta_tol_m: float = 0.01) -> Trajectory:
     """A flyable, collision-checked trajectory through `waypoints_xy` (N, 2) in the ENU frame.
 
     Each leg goes from the pose reached so far to the next waypoint transformed by eq. 4.2.5
@@ -562,8 +563,10 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
     `start_heading_rad` (ENU, atan2) defaults to the first leg's direction.
     `correct_legs=False` skips eq. 4.2.5 (Figure 29's uncorrected Dubins: the pose at each
     waypoint itself, heading along the outgoing leg). Every leg is checked with
-    `checker.segments_free` on consecutive samples `spacing_m` apart; with `checker=None`
-    the trajectory is returned unchecked (`collision_checked` False, never `ok`).
+    `checker.segments_free` on consecutive samples at most `spacing_m` and
+    √(8·R·sagitta_tol_m) apart, so no chord strays more than `sagitta_tol_m` (default 1 cm)
+    from the arc it stands for; with `checker=None` the trajectory is returned unchecked
+    (`collision_checked` False, never `ok`).
     """
     radius = turn_radius_m(airspeed_mps, max_bank_rad)
     if not (math.isfinite(spacing_m) and spacing_m > 0.0):
@@ -572,6 +575,12 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
         raise ValueError(f"start_heading_rad must be finite, got {start_heading_rad}")
     w, alt = _validate_waypoints(waypoints_xy, alt_amsl_m)
     bridge_tol = 2.0 * radius if bridge_tolerance_m is None else float(bridge_tolerance_m)
+    if not (math.isfinite(sagitta_tol_m) and sagitta_tol_m > 0.0):
+        raise ValueError(f"sagitta_tol_m must be a positive number of metres, got "
+                         f"{sagitta_tol_m}")
+    # A chord between samples s apart on a turn of radius R strays s²/(8R) inside the arc:
+    # check at a spacing that keeps that below sagitta_tol_m.
+    check_spacing = min(float(spacing_m), math.sqrt(8.0 * radius * sagitta_tol_m))
     if not bridge_tol >= 0.0:
         raise ValueError(f"bridge_tolerance_m must be ≥ 0, got {bridge_tolerance_m}")
     n = w.shape[0]
@@ -623,7 +632,7 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
         use_dubins = (leg_ok if condition is LegCondition.LEG_FOLLOWING else cond) or not (
             correct_legs and on_plan)
         leg = _plan_leg(j, current, goal, radius, float(airspeed_mps), float(max_bank_rad),
-                        float(alt[j]), float(alt[j + 1]), checker, spacing_m, n_banks,
+                        float(alt[j]), float(alt[j + 1]), checker, check_spacing, n_banks,
                         use_dubins=use_dubins, leg_ok=leg_ok and on_plan and correct_legs,
                         on_plan=on_plan, cond=cond, gap=gap,
                         expected_m=gap + radius * abs(corners[j + 1].turn_rad)
@@ -642,13 +651,13 @@ def plan_trajectory(waypoints_xy: np.ndarray, alt_amsl_m: float | np.ndarray,
         # Nothing after the last bridge rejoins the plan: close it onto the final waypoint.
         legs.append(_plan_leg(n - 2, current, postures[-1], radius, float(airspeed_mps),
                               float(max_bank_rad), float(alt[-1]), float(alt[-1]), checker,
-                              spacing_m, n_banks, use_dubins=True, leg_ok=False,
+                              check_spacing, n_banks, use_dubins=True, leg_ok=False,
                               on_plan=False, cond=last.condition_4_2_4, gap=0.0,
                               expected_m=0.0, bridge_tol_m=bridge_tol,
                               ode_phases=ode_phases))
     traj_poses = _sample_legs(legs, spacing_m)
     return Trajectory(tuple(legs), radius, float(airspeed_mps), float(max_bank_rad),
-                      float(spacing_m), checker is not None, traj_poses)
+                      float(spacing_m), checker is not None, check_spacing, traj_poses)
 
 
 def _eq_4_2_4(c_in: _Corner | None, c_out: _Corner | None, radius: float) -> bool:

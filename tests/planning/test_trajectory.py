@@ -377,3 +377,22 @@ def test_a_blocked_ode_candidate_gives_way_to_the_next_closest() -> None:
     assert tr.ok
     fine = tr.sample(0.5)
     assert np.all(shapely.distance(rock, shapely.points(fine[:, :2])) >= 8.0 - 1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(polylines(), st.lists(st.tuples(st.floats(-1500, 1500), st.floats(-1500, 1500),
+                                       st.floats(10.0, 80.0)), min_size=1, max_size=8))
+def test_ok_trajectories_keep_r_from_obstacles_between_samples_too(
+        w: np.ndarray, rocks: list[tuple[float, float, float]]) -> None:
+    v, bank, safety = 25.0, math.radians(30.0), 15.0
+    polys = [shapely.Point(x, y).buffer(rad) for x, y, rad in rocks]
+    checker = ShapelyChecker(polys, safety)
+    tr = T.plan_trajectory(w, 200.0, v, bank, checker, spacing_m=5.0)
+    assert tr.check_spacing_m <= 5.0
+    if not tr.ok:
+        assert any(leg.kind is T.LegKind.FAILED for leg in tr.legs)
+        return
+    fine = shapely.points(tr.sample(0.25)[:, :2])
+    clearance = min(float(shapely.distance(p, fine).min()) for p in polys)
+    # Chords stray ≤ 1 cm (sagitta_tol_m) and the 32-segment buffer is ≤ 5 mm short of r.
+    assert clearance >= safety - 0.016

@@ -38,14 +38,26 @@ def planner_for(sta_map: Any, cfg: Any) -> sv.PlannerPort:
 
 
 def rejoin_index(route: np.ndarray, obstacles: np.ndarray, clearance_m: float) -> int:
-    """Index of the first route waypoint past every contact point (along the route) and at
-    least `clearance_m` from all of them; the last waypoint if none qualifies."""
+    """Index of the first route waypoint beyond every contact near the route (along-track,
+    contacts within `clearance_m` of it) and at least `clearance_m` from all contacts; the
+    last waypoint if none qualifies."""
+    import shapely
+
+    if len(route) < 2:
+        return len(route) - 1
     if len(obstacles) == 0:
-        return min(1, len(route) - 1)
+        return 1
+    line = shapely.LineString(route[:, :2])
+    pts = shapely.points(obstacles[:, :2])
+    near = shapely.distance(line, pts) < clearance_m
+    if not near.any():
+        return 1
+    s_max = float(np.max(line.project(pts[near])))
+    s_wp = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route[:, :2], axis=0),
+                                                           axis=1))])
     d = np.linalg.norm(route[:, None, :2] - obstacles[None, :, :2], axis=-1).min(axis=1)
-    nearest_leg = int(np.argmin(d))
-    for j in range(max(nearest_leg, 1), len(route)):
-        if d[j] >= clearance_m:
+    for j in range(1, len(route)):
+        if s_wp[j] > s_max and d[j] >= clearance_m:
             return j
     return len(route) - 1
 

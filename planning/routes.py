@@ -152,28 +152,58 @@ def climb_cone_check(cone: ClimbCone, start_xyz: Sequence[float], target_alt_m: 
                      target_cell_geom: np.ndarray,
                      world: CollisionChecker | None = None) -> ClimbCheck:
     """The Figure 55 test from `start_xyz` to `target_alt_m`, ending in the given cell."""
-    x, y, z = (float(v) for v in start_xyz)
-    rho = cone.run_m(target_alt_m - z)
+    return climb_cone_checks(cone, np.asarray(start_xyz, float).reshape(1, 3),
+                             np.array([float(target_alt_m)]),
+                             np.asarray(target_cell_geom, float).reshape(1, 6), world)[0]
+
+
+def climb_cone_checks(cone: ClimbCone, start_xyz: np.ndarray, target_alt_m: np.ndarray,
+                      target_cell_geom: np.ndarray,
+                      world: CollisionChecker | None = None) -> list[ClimbCheck]:
+    """`climb_cone_check` for D transitions at once: starts (D, 3), target altitudes (D,),
+    target cells (D, 6); one batched collision query for every candidate climb."""
+    p = np.asarray(start_xyz, float).reshape(-1, 3)
+    zt = np.asarray(target_alt_m, float).reshape(-1)
+    g = np.asarray(target_cell_geom, float).reshape(-1, 6)
+    d = p.shape[0]
+    rho = np.abs(zt - p[:, 2]) / math.tan(cone.max_flight_path_rad)
     psi = np.linspace(0.0, 2 * math.pi, cone.n_headings, endpoint=False)
-    ends = np.column_stack([x + rho * np.cos(psi), y + rho * np.sin(psi)])
-    inside = points_in_cells(np.asarray(target_cell_geom, float).reshape(1, 6), ends)[:, 0]
+    ex = p[:, 0:1] + rho[:, None] * np.cos(psi)[None, :]  # (D, H)
+    ey = p[:, 1:2] + rho[:, None] * np.sin(psi)[None, :]
+    # Each end against its own transition's target cell (closed trapezoid).
+    gg = g[:, None, :]
+    w = gg[..., XR] - gg[..., XL]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(w > 0, (ex - gg[..., XL]) / w, 0.0)
+    yb = gg[..., YBL] + t * (gg[..., YBR] - gg[..., YBL])
+    yt = gg[..., YTL] + t * (gg[..., YTR] - gg[..., YTL])
+    eps = 1e-9 * (1.0 + np.maximum(np.abs(ex), np.abs(ey)))
+    inside = ((ex >= gg[..., XL] - eps) & (ex <= gg[..., XR] + eps) & (ey >= yb - eps)
+              & (ey <= yt + eps))
     ok = inside.copy()
     if world is not None and ok.any():
-        idx = np.flatnonzero(ok)
-        a = np.tile([x, y, z], (idx.size, 1))
-        b = np.column_stack([ends[idx], np.full(idx.size, target_alt_m)])
-        ok[idx] = world.segments_free(a, b)
-    n_ok = int(ok.sum())
-    if n_ok == 0:
-        return ClimbCheck(False, rho, math.nan, (math.nan, math.nan), 0, bool(inside.all()))
-    # Prefer the heading whose end is deepest inside the cell (farthest from its sides).
-    g = np.asarray(target_cell_geom, float).reshape(6)
-    cx = 0.5 * (g[XL] + g[XR])
-    cy = 0.25 * (g[YBL] + g[YTL] + g[YBR] + g[YTR])
-    idx = np.flatnonzero(ok)
-    best = idx[np.argmin(np.hypot(ends[idx, 0] - cx, ends[idx, 1] - cy))]
-    return ClimbCheck(True, rho, float(psi[best]), (float(ends[best, 0]), float(ends[best, 1])),
-                      n_ok, bool(inside.all()))
+        di, hi = np.nonzero(ok)
+        a = p[di]
+        b = np.column_stack([ex[di, hi], ey[di, hi], zt[di]])
+        ok[di, hi] = world.segments_free(a, b)
+    cx = 0.5 * (g[:, XL] + g[:, XR])
+    cy = 0.25 * (g[:, YBL] + g[:, YTL] + g[:, YBR] + g[:, YTR])
+    # Prefer the heading whose end is nearest the cell's middle (deepest inside).
+    dist = np.where(ok, np.hypot(ex - cx[:, None], ey - cy[:, None]), np.inf)
+    best = np.argmin(dist, axis=1)
+    n_ok = ok.sum(axis=1)
+    whole = inside.all(axis=1)
+    out = []
+    for k in range(d):
+        if n_ok[k] == 0:
+            out.append(ClimbCheck(False, float(rho[k]), math.nan, (math.nan, math.nan), 0,
+                                  bool(whole[k])))
+        else:
+            j = best[k]
+            out.append(ClimbCheck(True, float(rho[k]), float(psi[j]),
+                                  (float(ex[k, j]), float(ey[k, j])), int(n_ok[k]),
+                                  bool(whole[k])))
+    return out
 
 
 def _layer_mid_alt(sta_map: StaMap, layer: int) -> float:
@@ -266,37 +296,69 @@ class RouteGraph:
         """Per directed edge: is its undirected edge a bridge of the underlying graph? Every
         path between the two sides must cross a bridge, and removing edges (exclusions,
         Yen's bans) never un-bridges one, so a banned bridge out of a spur node proves the
-        spur infeasible without a search (real STA layers are mostly trees of cells)."""
-        import networkx as nx
-
-        g = nx.Graph()
-        g.add_nodes_from(range(self._n))
-        g.add_edges_from(zip(self.edge_src.tolist(), self.edge_dst.tolist(), strict=True))
-        bridges = {frozenset(e) for e in nx.bridges(g)}
-        return [frozenset((a, b)) in bridges for a, b in
+        spur infeasible without a search (real STA layers are mostly trees of cells).
+        Iterative Tarjan low-link over the undirected simple graph."""
+        n = self._n
+        nbrs: list[set[int]] = [set() for _ in range(n)]
+        for a, b in zip(self.edge_src.tolist(), self.edge_dst.tolist(), strict=True):
+            if a != b:
+                nbrs[a].add(b)
+                nbrs[b].add(a)
+        adj = [sorted(x) for x in nbrs]
+        disc = [-1] * n
+        low = [0] * n
+        bridges: set[tuple[int, int]] = set()
+        timer = 0
+        for root in range(n):
+            if disc[root] >= 0:
+                continue
+            disc[root] = low[root] = timer
+            timer += 1
+            stack = [(root, -1, 0)]
+            while stack:
+                u, parent, i = stack[-1]
+                if i < len(adj[u]):
+                    stack[-1] = (u, parent, i + 1)
+                    v = adj[u][i]
+                    if v == parent:
+                        continue
+                    if disc[v] < 0:
+                        disc[v] = low[v] = timer
+                        timer += 1
+                        stack.append((v, u, 0))
+                    else:
+                        low[u] = min(low[u], disc[v])
+                else:
+                    stack.pop()
+                    if parent >= 0:
+                        low[parent] = min(low[parent], low[u])
+                        if low[u] > disc[parent]:
+                            bridges.add((min(u, parent), max(u, parent)))
+        return [(min(a, b), max(a, b)) in bridges for a, b in
                 zip(self.edge_src.tolist(), self.edge_dst.tolist(), strict=True)]
 
     def _link_edges(self, cone: ClimbCone, world: CollisionChecker | None,
                     extra_m: float) -> tuple[np.ndarray, ...]:
         m = self.map
-        src, dst, w, ref = [], [], [], []
-        for li, (lo_c, hi_c) in enumerate(m.link_cells.tolist()):
-            if self._local[lo_c] < 0 or self._local[hi_c] < 0:
-                continue
-            for a, b in ((lo_c, hi_c), (hi_c, lo_c)):
-                za = self.alt_by_layer[int(m.cell_layer[a])]
-                zb = self.alt_by_layer[int(m.cell_layer[b])]
-                start = (*m.cell_centroid[a], za)
-                chk = climb_cone_check(cone, start, zb, m.cell_geom[b], world)
-                self.climb_checks[(a, b)] = chk
-                if chk.feasible:
-                    horiz = float(np.hypot(*(m.cell_centroid[b] - m.cell_centroid[a])))
-                    src.append(self._local[a])
-                    dst.append(self._local[b])
-                    w.append(math.hypot(max(horiz, chk.run_m), zb - za) + extra_m)
-                    ref.append(li)
-        return (np.array(src, np.int64), np.array(dst, np.int64), np.array(w, float),
-                np.array(ref, np.int64))
+        lc = m.link_cells
+        keep = (self._local[lc[:, 0]] >= 0) & (self._local[lc[:, 1]] >= 0)
+        li = np.flatnonzero(keep)
+        # Both directions of every usable link: departure a, arrival b.
+        a = np.concatenate([lc[li, 0], lc[li, 1]])
+        b = np.concatenate([lc[li, 1], lc[li, 0]])
+        ref = np.concatenate([li, li])
+        alt = np.array([self.alt_by_layer[k] for k in range(len(m.layers))])
+        za, zb = alt[m.cell_layer[a]], alt[m.cell_layer[b]]
+        checks = climb_cone_checks(cone, np.column_stack([m.cell_centroid[a], za]), zb,
+                                   m.cell_geom[b], world)
+        self.climb_checks.update({(int(u), int(v)): c for u, v, c in
+                                  zip(a.tolist(), b.tolist(), checks, strict=True)})
+        feasible = np.array([c.feasible for c in checks], bool)
+        run = np.array([c.run_m for c in checks], float)
+        horiz = np.hypot(*(m.cell_centroid[b] - m.cell_centroid[a]).T)
+        w = np.hypot(np.maximum(horiz, run), zb - za) + extra_m
+        f = np.flatnonzero(feasible)
+        return (self._local[a[f]], self._local[b[f]], w[f], ref[f].astype(np.int64))
 
     # ------------------------------------------------------------------ helpers
     @property

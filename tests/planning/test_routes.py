@@ -233,3 +233,17 @@ def test_climb_cone_ends_on_its_base_inside_the_cell(x: float, y: float, dz: flo
         assert points_in_cells(cell[None, :], end[None, :])[0, 0]
     else:
         assert chk.n_flyable_headings == 0 and math.isnan(chk.heading_rad)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.1, 0.45))
+def test_bridges_match_networkx(seed: int, fill: float) -> None:
+    sta = grid_sta_map([(0.0, 100.0, random_blocked_grid(15, 12, fill, seed))], 50.0)
+    g = RouteGraph(sta)
+    ref = {frozenset((int(g.cells[a]), int(g.cells[b])))
+           for a, b in nx.bridges(nx.Graph(list(zip(g.edge_src.tolist(),
+                                                    g.edge_dst.tolist(), strict=True))))}
+    ours = {frozenset((int(g.cells[a]), int(g.cells[b])))
+            for a, b, is_b in zip(g.edge_src.tolist(), g.edge_dst.tolist(), g._is_bridge,
+                                  strict=True) if is_b}
+    assert ours == ref

@@ -231,3 +231,21 @@ def test_corrupted_waypoints_are_read_or_rejected_in_one_line(
         read_mission(f)
     except InputFileError as exc:
         assert str(exc).startswith(str(f)) and "\n" not in str(exc)
+
+
+def test_mission_file_command_checks_and_converts(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    from strata.cli import main
+
+    out = tmp_path / "converted.waypoints"
+    assert main(["mission-file", str(PLANS / "qgroundcontrol_sample.plan"), "-o", str(out),
+                 "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [i["command"] for i in doc["items"]] == [22, 16, 2000, 16, 16, 20]
+    assert doc["items"][0]["params"][3] is None and doc["items"][0]["altitude"] == "relative"
+    assert read_mission(out).items == read_mission(out).items
+    assert Mission(None, read_mission(out).items).same_as(
+        Mission(None, read_mission(PLANS / "qgroundcontrol_sample.plan").items))
+    code = main(["mission-file", str(PLANS / "malformed_seq.waypoints")])
+    err = capsys.readouterr().err
+    assert code == 2 and "seq 2 out of order" in err and err.count("\n") == 1

@@ -53,7 +53,6 @@ class LinkStatistics:
     sent: int
     dropped_queue_full: int
     bad_data: int
-    reconnects: int
 
 
 class LinkKeeper:
@@ -205,7 +204,6 @@ class MavlinkLink:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._received = self._sent = self._dropped = self._bad = 0
-        self.on_message: Callable[[], None] | None = None
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -245,9 +243,6 @@ class MavlinkLink:
                     self.messages.get_nowait()
                 self._dropped += 1
                 self.messages.put_nowait(msg)
-            hook = self.on_message
-            if hook is not None:
-                hook()
 
     def send(self, msg: Any) -> None:
         with self._send_lock:
@@ -257,7 +252,7 @@ class MavlinkLink:
                 self._tlog.write(msg.get_msgbuf())
 
     def statistics(self) -> LinkStatistics:
-        return LinkStatistics(self._received, self._sent, self._dropped, self._bad, 0)
+        return LinkStatistics(self._received, self._sent, self._dropped, self._bad)
 
     def close(self, timeout_s: float = 1.0) -> None:
         """Stop the receiver (joined with a timeout) and close the connection."""

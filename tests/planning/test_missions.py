@@ -243,7 +243,6 @@ def test_mission_file_command_checks_and_converts(tmp_path: Path,
     doc = json.loads(capsys.readouterr().out)
     assert [i["command"] for i in doc["items"]] == [22, 16, 2000, 16, 16, 20]
     assert doc["items"][0]["params"][3] is None and doc["items"][0]["altitude"] == "relative"
-    assert read_mission(out).items == read_mission(out).items
     assert Mission(None, read_mission(out).items).same_as(
         Mission(None, read_mission(PLANS / "qgroundcontrol_sample.plan").items))
     code = main(["mission-file", str(PLANS / "malformed_seq.waypoints")])

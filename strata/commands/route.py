@@ -15,14 +15,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from strata.errors import NoRouteError, UserError
 
-_DEFAULT_DEM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dem" / \
-    "grand_canyon_toroweap.tif"
+_SHARED_DATA = Path(os.environ.get("STRATA_SHARED_DATA",
+                                   Path(__file__).resolve().parents[2].parent / "shared" / "data"))
+_DEFAULT_DEM = _SHARED_DATA / "dem" / "grand_canyon_toroweap.tif"
 ORDER = 20
 
 

@@ -162,3 +162,32 @@ def test_shortcuts_respect_the_simplification_world_margin() -> None:
         for i, j in itertools.pairwise(idx):
             if j > i + 1:  # a shortcut: free in the wider world
                 assert wide.segments_free(o.raw.xyz[i:i + 1], o.raw.xyz[j:j + 1])[0]
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000))
+def test_routes_on_built_polygon_maps_stay_free(seed: int) -> None:
+    """On maps from the real builder (random discs and boxes), every raw and simplified
+    route between random free points is free in the map's collision world."""
+    from sta_maps import build_from_polygons
+
+    rng = np.random.default_rng(seed)
+    shapes = []
+    for _ in range(rng.integers(3, 9)):
+        x, y = rng.uniform([200, 200], [3800, 2800])
+        if rng.random() < 0.5:
+            shapes.append(shapely.Point(x, y).buffer(rng.uniform(80, 300)))
+        else:
+            w, h = rng.uniform(100, 600, 2)
+            shapes.append(shapely.box(x - w / 2, y - h / 2, x + w / 2, y + h / 2))
+    sta = build_from_polygons((0.0, 0.0, 4000.0, 3000.0),
+                              [(100.0, 200.0, shapely.union_all(shapes))], 40.0)
+    world = CollisionWorld.from_map(sta)
+    centroids = sta.cell_centroid
+    for _ in range(3):
+        i, j = rng.choice(sta.n_cells, 2, replace=False)
+        opts = route_options(sta, world, centroids[i], centroids[j], 150.0, k=3)
+        for o in opts:
+            assert world.path_free(o.raw.xyz)[0]
+            assert world.path_free(o.waypoints.xyz)[0]
+            assert o.metrics.free and o.metrics.min_clearance_m >= 0

@@ -15,8 +15,10 @@ raster and exact prisms), never the planner's collision code. Per step it update
   (time of closest approach τ = −(r₀·c)/(c·c), source eq. 2.4.4);
 - collision events (entering contact) with time, place and what was hit.
 
-Terrain is sampled at the step ends (a step, ≤ 1 m at 50 Hz, is far shorter than any DEM
-post spacing). A sample over nodata or outside the raster counts as unknown, never as clear.
+Terrain is sampled at the step's end, and when either end is within `terrain_near_m` plus
+the step length of the ground also along the step every `segment_spacing_m` (the bilinear
+surface bends at post lines, so a crest between the ends would otherwise be missed). A sample
+over nodata or outside the raster counts as unknown, never as clear.
 """
 
 from __future__ import annotations
@@ -123,7 +125,7 @@ class TruthMonitor:
     def __init__(self, frame: LocalFrame, terrain: TerrainTruth | None,
                  obstacles: Sequence[Obstacle], intruders: Sequence[Intruder],
                  own_radius_m: float, *, segment_spacing_m: float = 0.1,
-                 tolerance_m: float = 0.05) -> None:
+                 tolerance_m: float = 0.05, terrain_near_m: float = 20.0) -> None:
         self.frame = frame
         self.terrain = terrain
         self.obstacles = tuple(obstacles)
@@ -131,6 +133,7 @@ class TruthMonitor:
         self.own_radius_m = float(own_radius_m)
         self.segment_spacing_m = float(segment_spacing_m)
         self.tolerance_m = float(tolerance_m)
+        self.terrain_near_m = float(terrain_near_m)
         self._terrain_min = _Minimum(ObjectKind.TERRAIN, "terrain")
         self._obs_min = [_Minimum(ObjectKind.OBSTACLE, o.name) for o in self.obstacles]
         self._int_min = [_Minimum(ObjectKind.INTRUDER, i.name) for i in self.intruders]
@@ -141,6 +144,7 @@ class TruthMonitor:
         self._prev_int: list[tuple[float, float, float] | None] = [None] * len(self.intruders)
         self._samples = 0
         self._unknown = 0
+        self._prev_clearance = math.inf
 
     # -- the per-step update ---------------------------------------------------------------
     def update(self, t_s: float, x_m: float, y_m: float, alt_amsl_m: float
@@ -150,16 +154,20 @@ class TruthMonitor:
         prev = self._prev
         self._samples += 1
         r = self.own_radius_m
+        seg = 0.0 if prev is None else math.dist(prev[1:], (x_m, y_m, alt_amsl_m))
         if self.terrain is not None:
             h = self.terrain.height_at(x_m, y_m)
             if math.isnan(h):
                 self._unknown += 1
             else:
-                clearance = alt_amsl_m - h
-                self._terrain_min.offer(clearance, t_s, x_m, y_m, alt_amsl_m)
-                self._contact(new, ObjectKind.TERRAIN, 0, "terrain", clearance < r, t_s,
-                              x_m, y_m, alt_amsl_m, clearance)
-        seg = 0.0 if prev is None else math.dist(prev[1:], (x_m, y_m, alt_amsl_m))
+                best = (alt_amsl_m - h, t_s, x_m, y_m, alt_amsl_m)
+                if prev is not None and min(best[0], self._prev_clearance) < (
+                        self.terrain_near_m + seg):
+                    best = self._terrain_segment(prev, best)
+                self._prev_clearance = alt_amsl_m - h
+                self._terrain_min.offer(*best)
+                self._contact(new, ObjectKind.TERRAIN, 0, "terrain", best[0] < r, *best[1:],
+                              best[0])
         for k, obs in enumerate(self.obstacles):
             rec = self._obs_min[k]
             d0 = self._prev_obs_d[k]
@@ -211,6 +219,23 @@ class TruthMonitor:
         self._prev = (t_s, x_m, y_m, alt_amsl_m)
         return new
 
+    def _terrain_segment(self, prev: tuple[float, float, float, float],
+                         best: tuple[float, float, float, float, float]
+                         ) -> tuple[float, float, float, float, float]:
+        """Near the ground, also sample the step's interior every `segment_spacing_m` (the
+        bilinear surface bends at post lines, so the ends alone can miss a crest)."""
+        assert self.terrain is not None
+        _, t_s, x, y, z = best
+        n = min(64, max(2, math.ceil(math.dist(prev[1:3], (x, y)) / self.segment_spacing_m)))
+        for i in range(1, n):
+            f = i / n
+            px, py = prev[1] + f * (x - prev[1]), prev[2] + f * (y - prev[2])
+            pz = prev[3] + f * (z - prev[3])
+            h = self.terrain.height_at(px, py)
+            if not math.isnan(h) and pz - h < best[0]:
+                best = (pz - h, prev[0] + f * (t_s - prev[0]), px, py, pz)
+        return best
+
     def _sample_segment(self, obs: Obstacle, prev: tuple[float, float, float, float],
                         t_s: float, x: float, y: float, z: float,
                         best: tuple[float, float, float, float, float]
@@ -231,7 +256,7 @@ class TruthMonitor:
         if d0 < best_d:
             best_d, best_f = d0, 0.0
         tol = self.tolerance_m
-        for _ in range(256):  # bounded: each split halves an interval
+        for _ in range(4096):  # bounded: each split halves an interval
             if not stack:
                 break
             fa, da, fb, db = stack.pop()

@@ -417,3 +417,26 @@ def test_truth_never_misses_a_segment_that_enters_a_prism(obs: Obstacle, a, b) -
         assert not v.collided
         # The reported minimum is within the search tolerance of the true one.
         assert v.obstacles[0].min_distance_m == pytest.approx(sd.min(), abs=0.06 + step)
+
+
+def test_terrain_crest_between_two_samples_is_caught(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import rasterio
+    from rasterio.transform import from_origin
+
+    n, res = 101, 0.0002
+    west, north = FRAME.lon0_deg - n / 2 * res, FRAME.lat0_deg + n / 2 * res
+    grid = np.full((n, n), 100.0, np.float32)
+    grid[:, 50] = 150.0  # a one-post-wide wall running north-south through the origin
+    tif = tmp_path / "wall.tif"
+    with rasterio.open(tif, "w", driver="GTiff", width=n, height=n, count=1, dtype="float32",
+                       crs="EPSG:4326", transform=from_origin(west, north, res, res)) as ds:
+        ds.write(grid, 1)
+    tt = TerrainTruth(tif, FRAME)
+    assert tt.height_at(0.0, 0.0) == pytest.approx(150.0, abs=0.5)
+    mon = TruthMonitor(FRAME, tt, [], [], RADIUS)
+    # One 40 m step (a 1 Hz-like sample) over the wall at 130 m: both ends clear by 30 m.
+    assert mon.update(0.0, -20.0, 0.0, 130.0) == []
+    events = mon.update(1.0, 20.0, 0.0, 130.0)
+    assert events and events[0].kind is ObjectKind.TERRAIN
+    assert abs(events[0].x_m) < 20.0
+    assert mon.verdict().terrain.min_distance_m == pytest.approx(-20.0, abs=0.6)

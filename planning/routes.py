@@ -449,17 +449,22 @@ class RouteGraph:
                         break
                     n += 1
                 shared.append((n, fe))
+            pos = {v: j for j, v in enumerate(nodes)}
+            pred = searcher.pred
+            tree_from = len(nodes) - 1
+            while tree_from > 0 and pred[nodes[tree_from - 1]] == nodes[tree_from]:
+                tree_from -= 1
             for i in range(dev, len(nodes) - 1):
                 if i > dev:
                     root_cost += wts[edges[i - 1]]
-                root = nodes[:i + 1]
                 banned = {fe[i] for n, fe in shared if n >= i + 1 and i < len(fe)}
                 if any(bridge[e] for e in banned):
                     continue  # every path from the spur node crosses a banned bridge
-                bound, exact = searcher.spur_bound(root, banned)
+                bound, exact = searcher.spur_bound(nodes, edges, i, pos, tree_from, banned)
                 if bound == math.inf:
                     continue
                 counter += 1
+                root = nodes[:i + 1]
                 if exact is None:
                     heapq.heappush(cand, (root_cost + bound, counter, False,
                                           (root, edges[:i], banned, i)))
@@ -633,16 +638,20 @@ class _SpurSearch:
             u = v
         return nodes, edges
 
-    def spur_bound(self, root: list[int], banned_edges: set[int]
+    def spur_bound(self, nodes: list[int], edges: list[int], i: int,
+                   pos: dict[int, int], tree_from: int, banned_edges: set[int]
                    ) -> tuple[float, tuple[list[int], list[int]] | None]:
-        """Lower bound of the spur's cost from root[-1] to the goal avoiding the root's other
-        nodes and `banned_edges`, and the spur path itself when the bound is attained along
-        the shortest-path tree (else None: solve it with `astar`)."""
-        s = root[-1]
-        blocked = set(root)
+        """Lower bound of the spur's cost from nodes[i] to the goal avoiding nodes[:i] and
+        `banned_edges`, and the spur path itself when the bound is attained along the
+        shortest-path tree (else None: solve it with `astar`).
+
+        `pos` maps the current path's nodes to their index; from `tree_from` on, the
+        current path *is* the tree path, so a tree walk that reaches it there can stop."""
+        s = nodes[i]
+        big = len(nodes)
         best: tuple[float, int, int] | None = None
         for d, wt, e in self.g._adj[s]:
-            if not self.allowed[e] or e in banned_edges or d in blocked:
+            if not self.allowed[e] or e in banned_edges or pos.get(d, big) <= i:
                 continue
             c = wt + self.dist[d]
             if best is None or c < best[0]:
@@ -650,10 +659,25 @@ class _SpurSearch:
         if best is None or best[0] == math.inf:
             return math.inf, None
         c, d, e = best
-        tail = self.tree_path(d, blocked)
-        if tail is not None:
-            return c, ([s, *tail[0]], [e, *tail[1]])
-        return c, None
+        join = max(i + 1, tree_from)
+        walk_n, walk_e = [s], [e]
+        u = d
+        while True:
+            j = pos.get(u, -1)
+            if j >= join:
+                return c, (walk_n + nodes[j:], walk_e + edges[j:])
+            walk_n.append(u)
+            if u == self.goal:
+                return c, (walk_n, walk_e)
+            v = self.pred[u]
+            if v < 0 or pos.get(v, big) <= i:
+                return c, None
+            te = self.tree_edge.get(u)
+            if te is None:
+                te = self._edge(u, v)
+                self.tree_edge[u] = te
+            walk_e.append(te)
+            u = v
 
     def astar(self, s: int, blocked: set[int], banned_edges: set[int]
                ) -> tuple[list[int], list[int]] | None:

@@ -357,3 +357,92 @@ def test_bench_sitl_runs_and_reports(tmp_path: Path) -> None:
     assert res["full (truth + sensors)"]["sim_s"] == pytest.approx(5.0)
     jit = res["telemetry_jitter_50hz"]
     assert "error" in jit or jit["messages"] >= 20
+
+
+_MAVSDK_PEER = r"""
+import json, math, sys, time
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.mission_raw import MissionItem as RawItem
+from mavsdk.plugins.mission_raw import MissionRaw
+from mavsdk.plugins.telemetry import Telemetry
+port, rows = int(sys.argv[1]), json.loads(sys.argv[2])
+sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+out = {}
+try:
+    sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+    system = sdk.first_autopilot(20.0)
+    out["discovered"] = system is not None
+    tel = Telemetry(system)
+    deadline = time.monotonic() + 10.0
+    pos = tel.position()
+    while not math.isfinite(pos.latitude_deg) and time.monotonic() < deadline:
+        time.sleep(0.05)
+        pos = tel.position()
+    out["position"] = [pos.latitude_deg, pos.longitude_deg, pos.relative_altitude_m]
+    items = [RawItem(seq=i, frame=f, command=16, current=int(i == 1), autocontinue=1,
+                     param1=0.0, param2=0.0, param3=0.0, param4=0.0, x=round(a * 1e7),
+                     y=round(b * 1e7), z=c, mission_type=0)
+             for i, (a, b, c, f) in enumerate(rows)]
+    mission = MissionRaw(system)
+    out["upload"] = mission.upload_mission(items).name
+    out["set_current"] = mission.set_current_mission_item(1).name
+    out["downloaded"] = [[it.seq, it.x, it.y, it.z] for it in mission.download_mission()]
+    del mission, tel, system
+finally:
+    sdk.destroy()
+print("RESULT " + json.dumps(out))
+"""
+
+
+@pytest.mark.network
+def test_mavsdk_flies_a_mission_it_uploads_to_strata_sitl(example: Path, tmp_path: Path
+                                                           ) -> None:
+    """An independent peer (MAVSDK 4.x, in its own process) against `strata sitl` (its own
+    process, 4x real time): telemetry, mission_raw upload + set current + download, and the
+    aircraft then steers for the uploaded item."""
+    try:
+        import mavsdk  # noqa: F401
+        from mavsdk.plugins.mission_raw import MissionRaw  # noqa: F401
+    except Exception as exc:
+        pytest.skip(f"mavsdk cannot load: {exc}")
+    import signal
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    from sitl.world import LocalFrame
+
+    frame = LocalFrame(36.59, -84.246)
+    lat1, lon1 = (float(v) for v in frame.to_latlon(-3000.0, 1000.0))
+    rows = [(36.59, -84.246, 0.0, 0), (lat1, lon1, 600.0, 6), (36.59, -84.26, 600.0, 6)]
+    out = tmp_path / "out"
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "strata", "sitl", "--scenario", str(example), "--mavlink",
+         f"udpout:127.0.0.1:{port}", "--speedup", "4", "--duration", "400", "--no-plot",
+         "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        peer = subprocess.run([sys.executable, "-c", _MAVSDK_PEER, str(port), json.dumps(rows)],
+                              capture_output=True, text=True, timeout=90, check=False)
+        time.sleep(3.0)  # a few more simulated seconds of flight towards the new item
+    finally:
+        if sitl.poll() is None:
+            sitl.send_signal(signal.SIGTERM)
+        try:
+            sitl.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+            sitl.communicate()
+    lines = [ln for ln in peer.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert lines, (peer.returncode, peer.stderr[-2000:])
+    got = json.loads(lines[-1][len("RESULT "):])
+    assert got["discovered"]
+    lat, lon, rel = got["position"]
+    assert abs(lat - 36.59) < 0.03 and abs(lon + 84.246) < 0.03 and abs(rel - 550.0) < 30.0
+    assert got["upload"] == "SUCCESS" and got["set_current"] == "SUCCESS"
+    assert [d[1:] for d in got["downloaded"][1:]] == [[round(a * 1e7), round(b * 1e7), c]
+                                                      for a, b, c, _ in rows[1:]]
+    with open(out / "flight.csv", newline="") as f:
+        targets = {(round(float(r["target_lat_deg"]), 5), round(float(r["target_lon_deg"]), 5))
+                   for r in csv.DictReader(f) if r["target_lat_deg"]}
+    assert (round(lat1, 5), round(lon1, 5)) in targets

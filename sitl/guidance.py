@@ -151,6 +151,8 @@ class Guidance:
             self._loiter = _Target(self.home.x, self.home.y, alt)
         elif mode is PlaneMode.GUIDED:
             self._loiter = self._guided or here
+        if mode is not PlaneMode.GUIDED:
+            self._guided = None  # ArduPlane: entering GUIDED without a target loiters here
 
     def set_guided_target(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
         """DO_REPOSITION: the point GUIDED flies to and loiters at."""

@@ -255,3 +255,17 @@ def test_do_jump_repeats_then_the_mission_ends() -> None:
     _, reached, modes = fly(store, 300.0)
     assert [r[0] for r in reached] == [1, 2, 1, 2]
     assert modes[-1] is PlaneMode.RTL
+
+
+def test_guided_without_a_new_target_loiters_where_it_is() -> None:
+    g = Guidance(YAK, FRAME, HOME)
+    lat, lon = FRAME.to_latlon(-2000.0, 1000.0)
+    g.set_guided_target(float(lat), float(lon), 800.0)
+    s = initial_state(0.0, 0.0, 650.0, 0.0, 36.0)
+    g.enter_mode(PlaneMode.GUIDED, s)
+    assert g.update(s, PlaneMode.GUIDED, TinyStore([])).target_x_m == pytest.approx(-2000.0)
+    g.enter_mode(PlaneMode.LOITER, s)
+    s2 = initial_state(500.0, 500.0, 700.0, 0.0, 36.0)
+    g.enter_mode(PlaneMode.GUIDED, s2)  # the old target was for the previous GUIDED entry
+    out = g.update(s2, PlaneMode.GUIDED, TinyStore([]))
+    assert (out.target_x_m, out.target_y_m, out.target_alt_amsl_m) == (500.0, 500.0, 700.0)

@@ -17,11 +17,14 @@ import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sitl.airframe import Airframe, load_airframe
 from sitl.core import Home, MissionItem, PlaneMode
 from strata.errors import InputFileError
+
+if TYPE_CHECKING:
+    from sitl.executive import Simulation
 
 ALT_FRAMES = {"relative": 6, "amsl": 5, "terrain": 11}  # MAV_FRAME_GLOBAL_*_INT
 INLINE_COMMANDS = {"waypoint": 16, "loiter_unlim": 17, "loiter_turns": 18, "loiter_time": 19,
@@ -540,7 +543,7 @@ def home_of(scenario: Scenario, terrain_height_m: float | None) -> Home:
     return Home(scenario.home_lat_deg, scenario.home_lon_deg, float(alt))
 
 
-def build_simulation(scenario: Scenario, *, log_dir: Path | None = None):  # type: ignore[no-untyped-def]
+def build_simulation(scenario: Scenario, *, log_dir: Path | None = None) -> Simulation:
     """Open the raw DEM, resolve every position into the local frame, return a Simulation.
 
     `log_dir` overrides the scenario's `[log] dir` (None and no `[log] dir`: no flight log).

@@ -253,6 +253,8 @@ class CollisionWorld:
             lo, hi = self.layer_bounds_m(layer)
             geoms += [o.footprint for o in self._sensed.values()
                       if o.z_hi_m >= lo and o.z_lo_m <= hi]
+        if len(geoms) == 1:
+            return geoms[0]
         return shapely.union_all(np.array(geoms, dtype=object))
 
     def add_obstacle(self, polygon: shapely.Geometry, z_lo_m: float, z_hi_m: float, *,

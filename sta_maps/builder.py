@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from sta_maps.decompose import decompose, vertical_portals
+from sta_maps.decompose import decompose, trapezoid_overlap, vertical_portals
 from sta_maps.geometry import Join, conservative_simplify, inflate, vertex_count
 from sta_maps.model import (
     Layer,
@@ -37,7 +37,11 @@ from sta_maps.model import (
 from sta_maps.terrain import Frame
 from strata.errors import UserError
 
-FORMAT_PARAMS_VERSION = 1
+#: Free space is computed with snap-rounding on this grid (m): GEOS's floating overlay can
+#: return wrong polygons on nearly collinear edges (seen in the property tests), snap
+#: rounding cannot. Cells may therefore reach ≤ GRID_M/2 into the inflated obstacles, which
+#: are conservative by far more than that.
+GRID_M = 1e-3
 Progress = Callable[[str, int, int], None]
 
 
@@ -62,6 +66,39 @@ class LayerInput:
 
 def _empty() -> shapely.Geometry:
     return shapely.MultiPolygon()
+
+
+def polygonal(geom: shapely.Geometry) -> shapely.Geometry:
+    """The area obstacle of `geom`: its polygons, plus its points and lines grown by
+    `GRID_M` (a zero-width wall still blocks; overlay needs one dimension)."""
+    if geom is None or shapely.is_empty(geom):
+        return _empty()
+    parts = shapely.get_parts(geom)
+    while True:  # flatten nested collections
+        multi = shapely.get_num_geometries(parts) > 1
+        coll = shapely.get_type_id(parts) == shapely.GeometryType.GEOMETRYCOLLECTION
+        nested = multi | coll
+        if not nested.any():
+            break
+        parts = np.concatenate([parts[~nested], shapely.get_parts(parts[nested])])
+    parts = parts[~shapely.is_empty(parts)]
+    is_poly = shapely.get_type_id(parts) == shapely.GeometryType.POLYGON
+    if is_poly.all():
+        return shapely.union_all(parts) if parts.size > 1 else (parts[0] if parts.size
+                                                                 else _empty())
+    grown = inflate(shapely.union_all(parts[~is_poly]), GRID_M)
+    return shapely.union_all(np.concatenate([parts[is_poly], [grown]]))
+
+
+def _clip_areal(geom: shapely.Geometry, box: shapely.Geometry) -> shapely.Geometry:
+    """`geom` ∩ `box` as a (Multi)Polygon (lower-dimensional bits on the box edge dropped)."""
+    if shapely.is_empty(geom):
+        return _empty()
+    parts = shapely.get_parts(shapely.intersection(geom, box))
+    parts = parts[shapely.get_type_id(parts) == shapely.GeometryType.POLYGON]
+    if parts.size == 0:
+        return _empty()
+    return shapely.multipolygons(parts) if parts.size > 1 else parts[0]
 
 
 def validate_layer_bounds(layers: Sequence[tuple[float, float]]) -> None:
@@ -98,8 +135,9 @@ def _cell_stats(geom: np.ndarray, radius_m: float) -> dict[str, Any]:
     }
 
 
-def _links(polys: np.ndarray, starts: np.ndarray, pairs_of_layers: list[tuple[int, int]],
-           min_area_m2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _links(geom: np.ndarray, polys: np.ndarray, starts: np.ndarray,
+           pairs_of_layers: list[tuple[int, int]], min_area_m2: float
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     out_cells, out_area, out_geom = [], [], []
     for la, lb in pairs_of_layers:
         a0, a1 = int(starts[la]), int(starts[la + 1])
@@ -110,8 +148,7 @@ def _links(polys: np.ndarray, starts: np.ndarray, pairs_of_layers: list[tuple[in
         ia, ib = tree.query(polys[a0:a1], predicate="intersects")
         if ia.size == 0:
             continue
-        inter = shapely.intersection(polys[a0 + ia], polys[b0 + ib])
-        area = shapely.area(inter)
+        area, inter = trapezoid_overlap(geom[a0 + ia], geom[b0 + ib])
         ok = area > min_area_m2
         out_cells.append(np.column_stack([a0 + ia[ok], b0 + ib[ok]]))
         out_area.append(area[ok])
@@ -147,15 +184,15 @@ def assemble(frame: Frame, domain_m: tuple[float, float, float, float],
     for k, li in enumerate(layers):
         if progress is not None:
             progress("decompose", k, len(layers))
-        obst = li.obstacles if li.obstacles is not None else _empty()
-        free = shapely.difference(walled, obst) if not shapely.is_empty(obst) else walled
+        obst = polygonal(li.obstacles)
+        free = (shapely.difference(walled, obst, grid_size=GRID_M)
+                if not shapely.is_empty(obst) else walled)
         dec = decompose(free, min_area_m2=min_area)
         free_area = float(shapely.area(free))
         geoms.append(dec.geom)
         dom = shapely.box(xmin, ymin, xmax, ymax)
         layer_objs.append(Layer(index=k, z_lo_m=float(li.z_lo_m), z_hi_m=float(li.z_hi_m),
-                                obstacles=shapely.intersection(obst, dom)
-                                if not shapely.is_empty(obst) else _empty(),
+                                obstacles=_clip_areal(obst, dom),
                                 obstacles_core=li.core if li.core is not None else _empty(),
                                 free_area_m2=free_area))
         rep = {"index": k, "z_lo_m": float(li.z_lo_m), "z_hi_m": float(li.z_hi_m),
@@ -191,7 +228,7 @@ def assemble(frame: Frame, domain_m: tuple[float, float, float, float],
     else:
         lp = [(a, b) for a in range(n) for b in range(a + 1, n)]
     polys = trapezoid_polygons(cell_geom)
-    link_cells, link_area, link_geom = _links(polys, starts, lp, min_area)
+    link_cells, link_area, link_geom = _links(cell_geom, polys, starts, lp, min_area)
     stages["graph"] = stages.get("graph", 0.0) + time.perf_counter() - t0
     if progress is not None:
         progress("graph", n, n)

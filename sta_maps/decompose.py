@@ -161,3 +161,64 @@ def vertical_portals(geom: np.ndarray, *, min_len_m: float = 1e-6
     seg = np.column_stack([geom[a, 1], lo, hi])
     o = np.lexsort((pairs[:, 1], pairs[:, 0]))
     return pairs[o], seg[o]
+
+
+def trapezoid_overlap(ga: np.ndarray, gb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact overlap of pairs of vertical-sided trapezoids `ga[i]`, `gb[i]` (K, 6).
+
+    Returns (area_m2 (K,), overlap polygons (K,), None where the overlap has no area).
+    Over the common x-range both cells are bands between two lines, so the overlap's
+    height min(tops) − max(bottoms) is piecewise linear with breakpoints where two of the
+    four lines cross; integrating it between the breakpoints is exact, and the overlap
+    polygon is the upper chain then the lower chain through the breakpoints. Computed in
+    closed form (no floating-point polygon overlay, which misbehaves on nearly collinear
+    edges).
+    """
+    k = ga.shape[0]
+    if k == 0:
+        return np.zeros(0), np.empty(0, dtype=object)
+    x0 = np.maximum(ga[:, 0], gb[:, 0])
+    x1 = np.minimum(ga[:, 1], gb[:, 1])
+    w = x1 - x0
+
+    def line(g: np.ndarray, lo_col: int, hi_col: int) -> tuple[np.ndarray, np.ndarray]:
+        seg = np.column_stack([g[:, 0], g[:, lo_col], g[:, 1], g[:, hi_col]])
+        return edge_y_at(seg, x0), edge_y_at(seg, x1)
+
+    lines = [line(ga, 2, 4), line(ga, 3, 5), line(gb, 2, 4), line(gb, 3, 5)]  # Ba Ta Bb Tb
+
+    def cross(f: tuple[np.ndarray, np.ndarray], g: tuple[np.ndarray, np.ndarray]
+              ) -> np.ndarray:
+        d0, d1 = f[0] - g[0], f[1] - g[1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = d0 / (d0 - d1)
+        return np.where((d0 * d1 < 0) & np.isfinite(s), s, 0.0)
+
+    ba, ta, bb, tb = lines
+    s = np.column_stack([np.zeros(k), np.ones(k), cross(ta, tb), cross(ba, bb),
+                         cross(ta, bb), cross(tb, ba)])
+    s.sort(axis=1)
+
+    def at(f: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return f[0][:, None] + (f[1] - f[0])[:, None] * s
+
+    lo = np.maximum(at(ba), at(bb))
+    hi = np.minimum(at(ta), at(tb))
+    h = np.maximum(hi - lo, 0.0)
+    ds = np.diff(s, axis=1) * w[:, None]
+    area = np.where(w > 0, (ds * 0.5 * (h[:, 1:] + h[:, :-1])).sum(axis=1), 0.0)
+    xs = x0[:, None] + w[:, None] * s
+    # Ring: upper chain left → right, lower chain right → left, only where hi ≥ lo.
+    scale = np.maximum(np.abs(hi).max(axis=1), 1.0)[:, None]
+    ok = hi - lo >= -1e-12 * scale
+    ring_x = np.concatenate([xs, xs[:, ::-1]], axis=1)
+    ring_y = np.concatenate([hi, lo[:, ::-1]], axis=1)
+    ring_ok = np.concatenate([ok, ok[:, ::-1]], axis=1) & (area > 0)[:, None]
+    polys = np.full(k, None, dtype=object)
+    rows = np.flatnonzero(ring_ok.sum(axis=1) >= 3)
+    if rows.size:
+        sub = ring_ok[rows]
+        idx = np.repeat(np.arange(rows.size), sub.sum(axis=1))
+        coords = np.column_stack([ring_x[rows][sub], ring_y[rows][sub]])
+        polys[rows] = shapely.polygons(shapely.linearrings(coords, indices=idx))
+    return area, polys

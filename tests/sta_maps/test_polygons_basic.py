@@ -19,7 +19,7 @@ def test_academic_world_has_about_ten_cells_on_one_layer() -> None:
     obst = academic_obstacles().buffer(50.0 - 1e-6)
     polys = m.cell_polygons(0)
     assert not np.any(shapely.intersects(polys, obst.buffer(-1e-3)))
-    xmin, ymin, xmax, ymax = ACADEMIC_DOMAIN_M
+    xmin, _, xmax, _ = ACADEMIC_DOMAIN_M
     assert m.cell_geom[:, 0].min() >= xmin + 50.0 - 1e-9
     assert m.cell_geom[:, 1].max() <= xmax - 50.0 + 1e-9
     # The graph is connected with cycles (alternative routes around boxes).

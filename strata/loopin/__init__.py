@@ -1,0 +1,8 @@
+"""Loop-in runs of the whole job (issue 7): scenarios flown by the SITL and the daemon as
+separate processes over loopback MAVLink, campaigns of them, and the flight demo."""
+
+from strata.loopin.runner import Outcome, Result, run_loaded, run_scenario
+from strata.loopin.scenario import ExpectedOutcome, LoopinScenario, load_scenario
+
+__all__ = ["ExpectedOutcome", "LoopinScenario", "Outcome", "Result", "load_scenario",
+           "run_loaded", "run_scenario"]

@@ -1,0 +1,733 @@
+"""The loop-in runner (issue 7): one scenario flown by the SITL and the daemon as separate
+processes talking real MAVLink over loopback UDP, judged by the SITL's ground truth.
+
+`run_scenario(path, out_dir)` (or `run_loaded(scenario, out_dir)`):
+
+1. builds the STA map from the DEM (or loads the `.sta`) and plans the mission on it
+   (`planning.waypoints.route_options` + `planning.trajectory.plan_trajectory`, as
+   `strata mission` does), legs split to at most `leg_max_m` so the daemon has waypoints to
+   rejoin; route-relative obstacles and intruders are placed;
+2. writes the SITL scenario (`sitl.toml`, home = the route's start, the aircraft airborne on
+   its first leg in AUTO) and the daemon's config (`daemon.toml`);
+3. starts `python -m strata sitl --mavlink udpin:127.0.0.1:P --speedup N` and
+   `python -m strata daemon --connect udpout:127.0.0.1:P` (through the seeded link proxy when
+   the scenario asks for link faults) on free ports; a passive MAVLink monitor on the SITL's
+   port ends the flight early once the aircraft is within `goal_radius_m` of the goal;
+4. waits with hard timeouts, stops each process by PID (SIGTERM, then SIGKILL), and reads the
+   verdict: the SITL's `flight_summary.json` and `flight.csv` (goal reached, collisions,
+   minimum distances), the daemon's `decisions.jsonl` (reroutes, layer changes, fallbacks,
+   decision latency). A crash, a hang or a setup failure is a `Result` too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import enum
+import itertools
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from strata.errors import NoRouteError, UserError
+from strata.loopin.scenario import ExpectedOutcome, LoopinScenario, load_scenario
+
+REPO = Path(__file__).resolve().parents[2]
+KILL_GRACE_S = 5.0
+
+
+class Outcome(enum.Enum):
+    """How a loop-in run ended (from the ground truth, or the run's own failure)."""
+
+    REACHED_GOAL = "reached_goal"  # within goal_radius_m of the goal, no collision
+    FALLBACK = "fallback"  # the daemon declared a fallback and the goal was not reached
+    COLLISION = "collision"  # the truth saw a collision
+    NOT_REACHED = "not_reached"  # no collision, no fallback, goal not reached in time
+    NO_ROUTE = "no_route"  # the mission could not be planned on the map
+    CRASHED = "crashed"  # a process died with an error
+    TIMEOUT = "timeout"  # the hard wall-clock timeout hit
+    SETUP_ERROR = "setup_error"  # the scenario could not be set up
+
+
+@dataclass(frozen=True)
+class Result:
+    """The verdict of one loop-in run. Distances in metres, times in seconds."""
+
+    name: str
+    outcome: Outcome
+    passed: bool
+    reached_goal: bool
+    collisions: int
+    min_clearance_m: float  # to hidden obstacles and intruders (nan: none in the scenario)
+    min_terrain_clearance_m: float
+    reroutes: int
+    layer_changes: int
+    fallbacks: int
+    threats: int
+    decision_latency_s: tuple[float, ...]
+    route_length_m: float
+    wall_s: float
+    out_dir: str
+    detail: str = ""
+    sitl_rc: int | None = None
+    daemon_rc: int | None = None
+    goal_distance_m: float = math.nan
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["outcome"] = self.outcome.value
+        d["decision_latency_s"] = list(self.decision_latency_s)
+        return _finite(d)
+
+    @property
+    def latency_median_s(self) -> float:
+        return float(np.median(self.decision_latency_s)) if self.decision_latency_s else math.nan
+
+    @property
+    def latency_max_s(self) -> float:
+        return max(self.decision_latency_s) if self.decision_latency_s else math.nan
+
+
+def _finite(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    return v
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """JSON to `path` through a temporary file in the same directory and os.replace."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    tmp.write_text(json.dumps(_finite(obj), indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 free right now (bound to port 0 and released)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+# ---------------------------------------------------------------- map and mission
+
+
+@dataclass(frozen=True)
+class PlannedMission:
+    """The mission planned on the map: waypoints in the map frame (x, y, alt AMSL) and
+    lat/lon, the trajectory length and the flown path samples (x, y)."""
+
+    xyz: np.ndarray
+    latlon: np.ndarray
+    length_m: float
+    path_xy: np.ndarray
+    layer: int
+
+
+def build_map(sc: LoopinScenario, out_dir: Path) -> tuple[Any, Path, Path | None]:
+    """The scenario's STA map, saved as out_dir/map.sta. Returns (map, map path, DEM path
+    the SITL's truth should use, or None for the embedded sample)."""
+    from sta_maps import io
+
+    ms = sc.map
+    if ms.sta_path is not None:
+        m = io.load(ms.sta_path)
+        dem = m.provenance.get("dem_path") if isinstance(m.provenance, dict) else None
+        return m, Path(ms.sta_path), Path(dem) if dem and Path(dem).exists() else None
+    from sta_maps.dem import auto_layers, build
+    from sta_maps.terrain import read_dem, sample_path
+
+    dem_path = ms.dem_path if ms.dem_path is not None else sample_path("jacksboro")
+    t0 = time.perf_counter()
+    terrain = read_dem(dem_path, crs=ms.crs)
+    m = build(terrain, auto_layers(terrain, clearance_m=ms.clearance_m, count=ms.layers),
+              clearance_m=ms.clearance_m, radius_m=ms.radius_m,
+              read_s=time.perf_counter() - t0, provenance={"dem_path": str(dem_path)})
+    p = io.save(m, out_dir / "map.sta")
+    return m, p, (Path(dem_path) if ms.dem_path is not None else None)
+
+
+def _densify(xyz: np.ndarray, leg_max_m: float) -> np.ndarray:
+    out = [xyz[0]]
+    for a, b in itertools.pairwise(xyz):
+        n = max(1, math.ceil(float(np.hypot(*(b[:2] - a[:2]))) / leg_max_m))
+        for k in range(1, n + 1):
+            out.append(a + (b - a) * (k / n))
+    return np.array(out)
+
+
+def plan_mission(sta_map: Any, sc: LoopinScenario) -> PlannedMission:
+    """Plan the scenario's route on the map (the best flyable alternative), as `strata
+    mission` does; raises `NoRouteError` / `UserError`."""
+    from planning.collision import CollisionWorld
+    from planning.trajectory import plan_trajectory
+    from planning.waypoints import EndpointError, route_options
+
+    r = sc.route
+    fr = sta_map.frame
+
+    def local(ll: tuple[float, float] | None, loc: tuple[float, float] | None
+              ) -> tuple[float, float]:
+        if loc is not None:
+            return loc
+        assert ll is not None
+        x, y = fr.from_lonlat(ll[1], ll[0])
+        return float(x), float(y)
+
+    start, goal = local(r.from_latlon, r.from_local_m), local(r.to_latlon, r.to_local_m)
+    world = CollisionWorld.from_map(sta_map)
+    try:
+        options = route_options(sta_map, world, start, goal, r.alt_amsl_m, k=5)
+    except EndpointError as exc:
+        raise UserError(f"{sc.path}: route: {exc}") from None
+    if not options:
+        raise NoRouteError(f"{sc.path}: route: no route on the layer of "
+                           f"{r.alt_amsl_m:g} m AMSL")
+    bank = math.radians(r.max_bank_deg)
+    for opt in options:
+        wp = opt.waypoints
+        traj = plan_trajectory(wp.xyz[:, :2], wp.xyz[:, 2], r.airspeed_mps, bank, world)
+        if traj.ok:
+            xyz = _densify(np.asarray(wp.xyz, float), r.leg_max_m)
+            lon, lat = fr.to_lonlat(xyz[:, 0], xyz[:, 1])
+            path = np.asarray(traj.sample_poses(10.0))[:, :2]
+            return PlannedMission(xyz, np.column_stack([lat, lon]), float(traj.length_m),
+                                  path, int(sta_map.layer_of_altitude(r.alt_amsl_m)))
+    raise NoRouteError(f"{sc.path}: route: no flyable collision-free trajectory at "
+                       f"{r.airspeed_mps:g} m/s and {r.max_bank_deg:g}° bank")
+
+
+def _path_point(path_xy: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Point, unit direction and distance along the path at `fraction` of its length."""
+    seg = np.diff(path_xy, axis=0)
+    ln = np.linalg.norm(seg, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(ln)])
+    target = float(np.clip(fraction, 0.0, 1.0)) * s[-1]
+    i = int(np.clip(np.searchsorted(s, target) - 1, 0, len(seg) - 1))
+    u = seg[i] / max(ln[i], 1e-9)
+    p = path_xy[i] + u * (target - s[i])
+    return p, u, target
+
+
+class SitlFrame:
+    """The SITL's local frame: azimuthal equidistant centred on home (x east, y north)."""
+
+    def __init__(self, lat_deg: float, lon_deg: float) -> None:
+        from pyproj import Transformer
+
+        proj = f"+proj=aeqd +lat_0={lat_deg} +lon_0={lon_deg} +datum=WGS84 +units=m"
+        self._fwd = Transformer.from_crs("EPSG:4326", proj, always_xy=True)
+
+    def from_latlon(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        x, y = self._fwd.transform(lon_deg, lat_deg)
+        return float(x), float(y)
+
+
+def resolve_relative(sitl: dict[str, Any], sta_map: Any, pm: PlannedMission,
+                     airspeed_mps: float) -> dict[str, Any]:
+    """The SITL tables with route-relative obstacles and intruders turned into absolute
+    ones (positions in the SITL frame; intruder timing from the planned path at cruise)."""
+    fr = sta_map.frame
+    home = pm.latlon[0]
+    sf = SitlFrame(float(home[0]), float(home[1]))
+
+    def to_sitl(xy: np.ndarray) -> tuple[float, float]:
+        lon, lat = fr.to_lonlat(float(xy[0]), float(xy[1]))
+        return sf.from_latlon(float(lat), float(lon))
+
+    out = dict(sitl)
+    obs = []
+    for ob in sitl.get("obstacle", []):
+        ob = dict(ob)
+        if "route_fraction" in ob:
+            p, u, _ = _path_point(pm.path_xy, float(ob.pop("route_fraction")))
+            lat_off = float(ob.pop("lateral_offset_m", 0.0))
+            q = p + lat_off * np.array([u[1], -u[0]])  # positive: right of the route
+            ob["center_offset_m"] = list(to_sitl(q))
+            ob.setdefault("radius_m", 30.0)
+            if "top_amsl_m" not in ob and "height_agl_m" not in ob:
+                ob["top_amsl_m"] = float(pm.xyz[0, 2]) + 150.0
+        obs.append(ob)
+    if obs:
+        out["obstacle"] = obs
+    its = []
+    for it in sitl.get("intruder", []):
+        it = dict(it)
+        if "route_fraction" in it:
+            p, u, s = _path_point(pm.path_xy, float(it.pop("route_fraction")))
+            v = float(it.pop("speed_mps", 30.0))
+            ap = it.pop("approach", "head_on")
+            dz = float(it.pop("alt_offset_m", 0.0))
+            d = {"head_on": -u, "crossing": np.array([-u[1], u[0]]),
+                 "overtaking": u}[ap]
+            t_meet = s / airspeed_mps
+            if ap == "overtaking":
+                v = max(v, airspeed_mps + 10.0)
+            start = p - d * v * t_meet
+            a, b = to_sitl(start), to_sitl(start + d * 1000.0)
+            dv = np.array(b) - np.array(a)
+            dv = dv / np.linalg.norm(dv) * v
+            it["start_offset_m"] = [a[0], a[1], float(pm.xyz[0, 2]) + dz]
+            it["velocity_mps"] = [float(dv[0]), float(dv[1]), 0.0]
+        its.append(it)
+    if its:
+        out["intruder"] = its
+    return out
+
+
+# ---------------------------------------------------------------- TOML writing
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else "nan"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def toml_text(data: dict[str, Any]) -> str:
+    """TOML for a dict of scalars, tables and arrays of tables (what scenarios use)."""
+    lines = []
+    scalars = {k: v for k, v in data.items() if not isinstance(v, dict) and not (
+        isinstance(v, list) and v and all(isinstance(x, dict) for x in v))}
+    for k, v in scalars.items():
+        lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{k}]")
+            for kk, vv in v.items():
+                if isinstance(vv, dict):
+                    raise TypeError(f"nested table {k}.{kk} not supported")
+                lines.append(f"{kk} = {_toml_value(vv)}")
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for x in v:
+                lines.append(f"\n[[{k}]]")
+                for kk, vv in x.items():
+                    lines.append(f"{kk} = {_toml_value(vv)}")
+    return "\n".join(lines) + "\n"
+
+
+def _absolute_paths(sitl: dict[str, Any], base: Path) -> dict[str, Any]:
+    out = dict(sitl)
+    for table in ("dem", "airframe"):
+        t = out.get(table)
+        if isinstance(t, dict) and isinstance(t.get("path"), str):
+            out[table] = {**t, "path": str((base / t["path"]).resolve())}
+    return out
+
+
+# ---------------------------------------------------------------- processes
+
+
+class Child:
+    """A child process with its output in files; stopped by PID (SIGTERM then SIGKILL)."""
+
+    def __init__(self, cmd: list[str], log_stem: Path) -> None:
+        self.cmd = cmd
+        self.out_path = log_stem.with_suffix(".stdout")
+        self.err_path = log_stem.with_suffix(".stderr")
+        self._out = self.out_path.open("wb")
+        self._err = self.err_path.open("wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", MPLBACKEND="Agg")
+        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self._out, stderr=self._err,
+                                     stdin=subprocess.DEVNULL, env=env)
+        self.killed = False
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def stop(self, grace_s: float = KILL_GRACE_S) -> int | None:
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.killed = True
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(self.proc.pid, signal.SIGKILL)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self.proc.wait(grace_s)
+        for f in (self._out, self._err):
+            f.close()
+        return self.proc.returncode
+
+    def stderr_tail(self, n: int = 400) -> str:
+        try:
+            return self.err_path.read_text(errors="replace")[-n:].strip()
+        except OSError:
+            return ""
+
+
+class GoalMonitor:
+    """A passive MAVLink peer on the SITL's port: tells when the aircraft is near the goal
+    (ends the flight early). Only a stopping rule — the verdict comes from the truth logs."""
+
+    def __init__(self, port: int, goal_latlon: tuple[float, float], radius_m: float) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        self._conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254,
+                                                source_component=190)
+        self._goal = goal_latlon
+        self._radius_m = radius_m
+        self._last_hb = 0.0
+        self.reached_at: float | None = None
+        self.closest_m = math.inf
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        if now - self._last_hb > 1.0:
+            self._last_hb = now
+            with contextlib.suppress(OSError):
+                self._conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+        for _ in range(200):
+            try:
+                msg = self._conn.recv_match(type="GLOBAL_POSITION_INT", blocking=False)
+            except (OSError, ValueError):
+                return
+            if msg is None:
+                return
+            lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+            dn = (lat - self._goal[0]) * 111_320.0
+            de = (lon - self._goal[1]) * 111_320.0 * math.cos(math.radians(lat))
+            d = math.hypot(dn, de)
+            self.closest_m = min(self.closest_m, d)
+            if d <= self._radius_m and self.reached_at is None:
+                self.reached_at = now
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self._conn.close()
+
+
+# ---------------------------------------------------------------- verdict
+
+
+def decision_stats(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Reroutes, layer changes, fallbacks, threats and decision latencies (threat → upload
+    started or fallback, seconds of daemon clock) from the daemon's decision log."""
+    reroutes = sum(1 for r in records if r.get("kind") == "upload" and
+                   r.get("result") == "accepted")
+    trans = [r for r in records if r.get("kind") == "transition"]
+    fallbacks = sum(1 for r in trans if r.get("to") == "fallback")
+    threats = sum(1 for r in trans if r.get("to") == "threat")
+    layer_changes = 0
+    latencies: list[float] = []
+    t_threat: float | None = None
+    in_layer_change = False
+    for r in trans:
+        to = r.get("to")
+        t = float(r.get("t_s", math.nan))
+        if to == "threat" and r.get("from") in ("nominal", "resume"):
+            t_threat = t
+        if to == "layer_change":
+            in_layer_change = True
+        if to in ("upload", "fallback"):
+            if t_threat is not None:
+                latencies.append(t - t_threat)
+                t_threat = None
+            if to == "upload" and in_layer_change:
+                layer_changes += 1
+            in_layer_change = False
+    return {"reroutes": reroutes, "layer_changes": layer_changes, "fallbacks": fallbacks,
+            "threats": threats, "latencies": tuple(round(x, 4) for x in latencies)}
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    if not path.exists():
+        return out
+    for line in path.read_text(errors="replace").splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            r = json.loads(line)
+            if isinstance(r, dict):
+                out.append(r)
+    return out
+
+
+def read_track(csv_path: Path) -> dict[str, np.ndarray]:
+    """time_s, lat_deg, lon_deg, alt_amsl_m, x_m, y_m columns of the SITL's flight.csv."""
+    cols = ("time_s", "lat_deg", "lon_deg", "alt_amsl_m", "x_m", "y_m")
+    rows: list[list[float]] = []
+    with csv_path.open(newline="") as f:
+        rd = csv.DictReader(f)
+        for row in rd:
+            rows.append([float(row[c]) for c in cols])
+    arr = np.array(rows, float).reshape(-1, len(cols))
+    return {c: arr[:, i] for i, c in enumerate(cols)}
+
+
+def _goal_distance(track: dict[str, np.ndarray], goal_latlon: np.ndarray) -> float:
+    if len(track["lat_deg"]) == 0:
+        return math.inf
+    lat, lon = track["lat_deg"], track["lon_deg"]
+    dn = (lat - goal_latlon[0]) * 111_320.0
+    de = (lon - goal_latlon[1]) * 111_320.0 * np.cos(np.radians(lat))
+    return float(np.min(np.hypot(dn, de)))
+
+
+# ---------------------------------------------------------------- the run
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Everything written before the processes start."""
+
+    scenario: LoopinScenario
+    sta_map: Any
+    map_path: Path
+    mission: PlannedMission
+    sitl_toml: Path
+    daemon_toml: Path
+    duration_s: float
+
+
+def prepare(sc: LoopinScenario, out: Path) -> Prepared:
+    """Build the map, plan the mission, write sitl.toml, mission.plan and daemon.toml."""
+    from planning.missions import Mission, write_mission
+
+    m, map_path, dem = build_map(sc, out)
+    pm = plan_mission(m, sc)
+    r = sc.route
+    pos = [(float(a), float(o), float(z)) for (a, o), z in zip(pm.latlon, pm.xyz[:, 2],
+                                                              strict=True)]
+    mission = Mission.from_positions(pos[0], pos[1:], cruise_speed_mps=r.airspeed_mps)
+    write_mission(out / "mission.plan", mission)
+    sitl = _absolute_paths(resolve_relative(sc.sitl, m, pm, r.airspeed_mps), sc.path.parent)
+    duration = sc.duration_s or (pm.length_m / r.airspeed_mps * 1.6 + 60.0)
+    d0 = pm.xyz[1] - pm.xyz[0]
+    heading = math.degrees(math.atan2(d0[0], d0[1])) % 360.0
+    sitl["name"] = sc.name
+    sitl["duration_s"] = float(duration)
+    sitl.setdefault("seed", sc.seed)
+    if dem is not None and "dem" not in sitl:
+        sitl["dem"] = {"path": str(Path(dem).resolve())}
+        if sc.map.crs:
+            sitl["dem"]["crs"] = sc.map.crs
+    sitl["home"] = {"lat_deg": pos[0][0], "lon_deg": pos[0][1], "alt_amsl_m": pos[0][2]}
+    sitl["start"] = {"alt_amsl_m": pos[0][2], "heading_deg": heading,
+                     "airspeed_mps": r.airspeed_mps, "mode": "AUTO"}
+    sitl["mission"] = {"file": str((out / "mission.plan").resolve())}
+    g = dict(sitl.get("guidance", {}))
+    g.setdefault("airspeed_cruise_mps", r.airspeed_mps)
+    g.setdefault("rtl_alt_rel_m", 0.0)
+    sitl["guidance"] = g
+    sitl["log"] = {**sitl.get("log", {}), "dir": str(out / "sitl")}
+    sitl_toml = out / "sitl.toml"
+    write_text_atomic(sitl_toml, toml_text(sitl))
+    daemon = {"vehicle": "loopin", "supervisor": dict(sc.supervisor),
+              "logs": {"dir": str(out / "daemon")}}
+    daemon_toml = out / "daemon.toml"
+    write_text_atomic(daemon_toml, toml_text(daemon))
+    return Prepared(sc, m, map_path, pm, sitl_toml, daemon_toml, float(duration))
+
+
+def run_scenario(path: str | Path, out_dir: str | Path, *, speedup: float | None = None,
+                 timeout_s: float | None = None,
+                 progress: Callable[[str], None] | None = None) -> Result:
+    """Fly one loop-in scenario file (see `strata.loopin.scenario`) into `out_dir`."""
+    return run_loaded(load_scenario(path), out_dir, speedup=speedup, timeout_s=timeout_s,
+                      progress=progress)
+
+
+def _empty(sc: LoopinScenario, outcome: Outcome, out: Path, detail: str, wall_s: float,
+           **kw: Any) -> Result:
+    return Result(sc.name, outcome, False, False, 0, math.nan, math.nan, 0, 0, 0, 0, (),
+                  kw.pop("route_length_m", math.nan), wall_s, str(out), detail, **kw)
+
+
+def run_loaded(sc: LoopinScenario, out_dir: str | Path, *, speedup: float | None = None,
+               timeout_s: float | None = None,
+               progress: Callable[[str], None] | None = None) -> Result:
+    """Fly a loaded scenario; never raises for a failed flight (the Result says why)."""
+    say = progress or (lambda s: None)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    try:
+        prep = prepare(sc, out)
+    except NoRouteError as exc:
+        res = _empty(sc, Outcome.NO_ROUTE, out, str(exc), time.monotonic() - t0)
+        write_json_atomic(out / "result.json", res.to_dict())
+        return res
+    except UserError as exc:
+        res = _empty(sc, Outcome.SETUP_ERROR, out, str(exc), time.monotonic() - t0)
+        write_json_atomic(out / "result.json", res.to_dict())
+        return res
+    say(f"map: {prep.sta_map.n_layers} layers, {prep.sta_map.n_cells} cells; mission: "
+        f"{len(prep.mission.xyz) - 1} waypoints, {prep.mission.length_m / 1000:.2f} km on "
+        f"layer {prep.mission.layer}")
+    res = fly(prep, out, speedup=speedup or sc.speedup, timeout_s=timeout_s or sc.timeout_s,
+              say=say, t0=t0)
+    write_json_atomic(out / "result.json", res.to_dict())
+    return res
+
+
+def fly(prep: Prepared, out: Path, *, speedup: float, timeout_s: float,
+        say: Callable[[str], None], t0: float) -> Result:
+    """Start the SITL and the daemon, wait, stop them, judge."""
+    sc = prep.scenario
+    sitl_port = free_udp_port()
+    (out / "daemon").mkdir(exist_ok=True)
+    sitl_cmd = [sys.executable, "-m", "strata", "sitl", "--scenario", str(prep.sitl_toml),
+                "--mavlink", f"udpin:127.0.0.1:{sitl_port}", "--speedup", f"{speedup:g}",
+                "--out", str(out / "sitl"), "--json", "--no-plot"]
+    proxy = None
+    daemon_port = sitl_port
+    children: list[Child] = []
+    monitor = None
+    detail = ""
+    outcome_override: Outcome | None = None
+    try:
+        sitl = Child(sitl_cmd, out / "sitl_proc")
+        children.append(sitl)
+        if sc.link_faults:
+            from sitl.linkproxy import FaultSpec, LinkProxy
+
+            spec = FaultSpec(**sc.link_faults)
+            proxy = LinkProxy(("127.0.0.1", 0), ("127.0.0.1", sitl_port), spec, spec,
+                              seed=sc.seed).start()
+            daemon_port = proxy.listen_address[1]
+        wall_budget = prep.duration_s / speedup + 30.0
+        daemon_cmd = [sys.executable, "-m", "strata", "daemon", "--config",
+                      str(prep.daemon_toml), "--connect", f"udpout:127.0.0.1:{daemon_port}",
+                      "--log-dir", str(out / "daemon"), "--no-zenoh", "--duration",
+                      f"{wall_budget:.0f}"]
+        if not sc.map.none:
+            daemon_cmd += ["--map", str(prep.map_path)]
+        daemon = Child(daemon_cmd, out / "daemon_proc")
+        children.append(daemon)
+        goal = prep.mission.latlon[-1]
+        monitor = GoalMonitor(sitl_port, (float(goal[0]), float(goal[1])), sc.goal_radius_m)
+        t_end = time.monotonic() + min(timeout_s, wall_budget + 30.0)
+        seen_kinds: set[str] = set()
+        n_seen = 0
+        while True:
+            now = time.monotonic()
+            if sitl.poll() is not None:
+                break
+            if daemon.poll() is not None and daemon.proc.returncode != 0:
+                detail = f"daemon exited {daemon.proc.returncode}: {daemon.stderr_tail()}"
+                outcome_override = Outcome.CRASHED
+                break
+            if now > t_end:
+                outcome_override = Outcome.TIMEOUT
+                detail = f"hard timeout after {now - t0:.0f} s"
+                break
+            monitor.poll()
+            if monitor.reached_at is not None and now - monitor.reached_at > 1.0:
+                break
+            recs = read_jsonl(out / "daemon" / "decisions.jsonl")
+            for r in recs[n_seen:]:
+                k = r.get("kind")
+                if k == "transition":
+                    say(f"phase {r.get('from')} → {r.get('to')}: {r.get('reason', '')}")
+                elif k == "upload":
+                    say(f"upload {r.get('result')}: {r.get('reason', '')}")
+                elif k in ("mission", "refuse") or (k == "link" and k not in seen_kinds):
+                    say(f"{k}: " + ", ".join(f"{a}={b}" for a, b in r.items()
+                                             if a not in ("wall_time", "t_s", "kind")))
+                seen_kinds.add(str(k))
+            n_seen = len(recs)
+            time.sleep(0.25)
+    finally:
+        if monitor is not None:
+            monitor.close()
+        rcs = [c.stop() for c in children]
+        if proxy is not None:
+            proxy.stop()
+    sitl_rc = rcs[0] if rcs else None
+    daemon_rc = rcs[1] if len(rcs) > 1 else None
+    return judge(prep, out, t0=t0, sitl_rc=sitl_rc, daemon_rc=daemon_rc,
+                 outcome_override=outcome_override, detail=detail,
+                 sitl_err=children[0].stderr_tail() if children else "")
+
+
+def judge(prep: Prepared, out: Path, *, t0: float, sitl_rc: int | None,
+          daemon_rc: int | None, outcome_override: Outcome | None, detail: str,
+          sitl_err: str = "") -> Result:
+    """The verdict from the SITL's truth logs and the daemon's decision log."""
+    sc = prep.scenario
+    wall = time.monotonic() - t0
+    summary_path = out / "sitl" / "flight_summary.json"
+    csv_path = out / "sitl" / "flight.csv"
+    dec = decision_stats(read_jsonl(out / "daemon" / "decisions.jsonl"))
+    if not summary_path.exists() or not csv_path.exists():
+        why = detail or f"SITL wrote no flight summary (exit {sitl_rc}): {sitl_err}"
+        return replace(_empty(sc, outcome_override or Outcome.CRASHED, out, why, wall,
+                              sitl_rc=sitl_rc, daemon_rc=daemon_rc,
+                              route_length_m=prep.mission.length_m),
+                       reroutes=dec["reroutes"], layer_changes=dec["layer_changes"],
+                       fallbacks=dec["fallbacks"], threats=dec["threats"],
+                       decision_latency_s=dec["latencies"])
+    summary = json.loads(summary_path.read_text())
+    verdict = summary.get("verdict", summary)
+    collisions = len(verdict.get("collisions", []))
+    dists = [float(o["min_distance_m"]) for o in verdict.get("obstacles", []) +
+             verdict.get("intruders", []) if o.get("min_distance_m") is not None]
+    min_clear = min(dists) if dists else math.nan
+    terr = verdict.get("terrain", {}).get("min_distance_m")
+    track = read_track(csv_path)
+    goal_d = _goal_distance(track, prep.mission.latlon[-1])
+    reached = goal_d <= sc.goal_radius_m
+    if collisions:
+        outcome = Outcome.COLLISION
+    elif outcome_override is not None:
+        outcome = outcome_override
+    elif reached:
+        outcome = Outcome.REACHED_GOAL
+    elif dec["fallbacks"]:
+        outcome = Outcome.FALLBACK
+    else:
+        outcome = Outcome.NOT_REACHED
+    e = sc.expect
+    want = {ExpectedOutcome.REACHED_GOAL: Outcome.REACHED_GOAL,
+            ExpectedOutcome.FALLBACK: Outcome.FALLBACK}[e.outcome]
+    passed = (outcome is want and collisions <= e.max_collisions and
+              dec["reroutes"] >= e.min_reroutes and
+              dec["layer_changes"] >= e.min_layer_changes and
+              dec["fallbacks"] >= e.min_fallbacks)
+    if e.outcome is ExpectedOutcome.FALLBACK and outcome is Outcome.REACHED_GOAL:
+        passed = False
+    return Result(
+        name=sc.name, outcome=outcome, passed=passed, reached_goal=reached,
+        collisions=collisions, min_clearance_m=min_clear,
+        min_terrain_clearance_m=float(terr) if terr is not None else math.nan,
+        reroutes=dec["reroutes"], layer_changes=dec["layer_changes"],
+        fallbacks=dec["fallbacks"], threats=dec["threats"],
+        decision_latency_s=dec["latencies"], route_length_m=prep.mission.length_m,
+        wall_s=wall, out_dir=str(out), detail=detail, sitl_rc=sitl_rc, daemon_rc=daemon_rc,
+        goal_distance_m=goal_d,
+        extra={"sim_time_s": summary.get("time_s"), "stop_reason":
+               summary.get("run", {}).get("stop_reason")})

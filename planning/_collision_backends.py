@@ -21,10 +21,14 @@ Two independent implementations share one contract (tests/planning/test_collisio
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from typing import Protocol
 
 import numpy as np
 import shapely
+
+_BATCH_SLOTS = 1 << 19
+"""Edge slots gathered per batch (× 4 float64: 16 MB), bounding the padded work arrays."""
 
 
 class PlanarBackend(Protocol):
@@ -197,17 +201,41 @@ class EdgeGridBackend:
         order = np.argsort(cell, kind="stable")
         cell, owner = cell[order], owner[order]
         counts = np.bincount(cell, minlength=self._nx * self._ny)
-        kmax = int(counts.max())
-        start = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        rank = np.arange(cell.size) - start[cell]
-        table = np.full((self._nx * self._ny, kmax), -1, np.int64)
-        table[cell, rank] = owner
-        # Padded edges are degenerate far-away segments that never intersect anything.
+        # CSR: the edges of grid cell c are owner[start[c]:start[c] + counts[c]].
+        self._start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        self._owner = owner.astype(np.int64)
+        self._counts = counts
+        # Padding edges are far-away degenerate segments that never intersect anything.
         far = np.array([[np.inf, np.inf, np.inf, np.inf]])
         self._edge_pad = np.concatenate([edges, far])
-        table[table < 0] = edges.shape[0]
-        self._table = table
-        self._counts = counts
+
+    def _batches(self, flat: np.ndarray, subset: np.ndarray
+                 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """The queries `subset` (indices into `flat`, their grid cells) whose cell holds
+        edges, in batches sorted by edge count: (query indices, edges (n, K, 4)) with K the
+        batch's largest count and n·K ≤ `_BATCH_SLOTS`, so one dense cell never blows up
+        the padding of a whole batch."""
+        cnt = self._counts[flat[subset]]
+        busy = subset[cnt > 0]
+        if busy.size == 0:
+            return
+        cb = self._counts[flat[busy]]
+        order = np.argsort(cb, kind="stable")
+        busy, cb = busy[order], cb[order]
+        s = 0
+        while s < busy.size:
+            rest = cb[s:]
+            fits = np.arange(1, rest.size + 1) * rest <= _BATCH_SLOTS
+            n = max(1, int(fits.argmin()) if not fits.all() else rest.size)
+            sel = busy[s:s + n]
+            k = int(cb[s + n - 1])
+            col = np.arange(k)[None, :]
+            ids = self._start[flat[sel]][:, None] + col
+            valid = col < cb[s:s + n][:, None]
+            eid = np.where(valid, self._owner[np.minimum(ids, self._owner.size - 1)],
+                           self._edge_pad.shape[0] - 1)
+            yield sel, self._edge_pad[eid]
+            s += n
 
     def _cell_of(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         j = np.clip(np.floor((x - self._x0) / self.cell_m).astype(np.int64), 0, self._nx - 1)
@@ -232,10 +260,7 @@ class EdgeGridBackend:
             i, j = self._cell_of(px, py)
             status = self._centre_inside[i, j].copy()
             flat = i * self._nx + j
-            busy = self._counts[flat] > 0
-            if busy.any():
-                b = np.flatnonzero(busy)
-                e = self._edge_pad[self._table[flat[b]]]  # (n, K, 4)
+            for b, e in self._batches(flat, np.arange(flat.size)):  # e: (n, K, 4)
                 cx = (self._x0 + (j[b] + 0.5) * self.cell_m)[:, None]
                 cy = (self._y0 + (i[b] + 0.5) * self.cell_m)[:, None]
                 qx, qy = px[b][:, None], py[b][:, None]
@@ -291,12 +316,9 @@ class EdgeGridBackend:
         hit = np.zeros(px.shape, bool)
         for ii, jj in ((i0, j0), (i0, j1), (i1, j0), (i1, j1)):
             flat = ii * self._nx + jj
-            busy = np.flatnonzero((self._counts[flat] > 0) & ~hit)
-            if busy.size == 0:
-                continue
-            e = self._edge_pad[self._table[flat[busy]]]
-            hit[busy] = _cross_strict(px[busy][:, None], py[busy][:, None],
-                                      qx[busy][:, None], qy[busy][:, None], e).any(axis=1)
+            for b, e in self._batches(flat, np.flatnonzero(~hit)):
+                hit[b] |= _cross_strict(px[b][:, None], py[b][:, None], qx[b][:, None],
+                                        qy[b][:, None], e).any(axis=1)
         return hit
 
 

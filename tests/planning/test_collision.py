@@ -321,3 +321,24 @@ def test_sensed_boxes_match_the_distance_to_the_raw_box(seed: int) -> None:
     ring = np.column_stack([x0 + R * np.cos(ang), y0 + R * np.sin(ang),
                             np.full(ang.size, 0.5 * (z0 + z1))])
     assert not w.points_free(ring).any()
+
+
+def test_backends_agree_on_a_very_dense_obstacle() -> None:
+    """Thousands of edges in one grid cell: the edge grid batches by edge count instead of
+    padding every query to the densest cell."""
+    # A finely tessellated 30 m disc in a 30 km extent: one grid cell holds all its edges
+    # (a padded table of every cell × 8,000 slots would take gigabytes).
+    dense = shapely.union_all([shapely.Point(500, 300).buffer(30, quad_segs=2000),
+                               shapely.box(-30000, -30000, -29000, -29000)])
+    rng = np.random.default_rng(5)
+    p = np.column_stack([rng.normal(500, 40, 20000), rng.normal(300, 40, 20000)])
+    q = p + rng.normal(0, 30, p.shape)
+    answers = []
+    for name in sorted(BACKENDS):
+        backend = BACKENDS[name](dense)
+        answers.append((backend.points_blocked(p[:, 0], p[:, 1]),
+                        backend.segments_blocked(p[:, 0], p[:, 1], q[:, 0], q[:, 1])))
+    for pts, segs in answers[1:]:
+        assert np.array_equal(pts, answers[0][0])
+        assert np.array_equal(segs, answers[0][1])
+    assert 0.2 < answers[0][0].mean() < 0.8

@@ -15,7 +15,9 @@ Two independent implementations share one contract (tests/planning/test_collisio
   says "inside" (the segment never leaves the cell, so only the cell's edges can cross it);
   a segment is blocked iff its start is blocked or it crosses a boundary edge (cut into
   pieces no longer than a grid cell, each piece tested against the edges of the 2×2 cells
-  around it).
+  around it). A query costs in proportion to the edges of its grid cell: maps simplified
+  to about the DEM post spacing (what the builder writes) keep that small; a densely
+  tessellated feature inside a coarse grid makes this backend slow (shapely is not).
 """
 
 from __future__ import annotations

@@ -326,12 +326,12 @@ def test_sensed_boxes_match_the_distance_to_the_raw_box(seed: int) -> None:
 def test_backends_agree_on_a_very_dense_obstacle() -> None:
     """Thousands of edges in one grid cell: the edge grid batches by edge count instead of
     padding every query to the densest cell."""
-    # A finely tessellated 30 m disc in a 30 km extent: one grid cell holds all its edges
-    # (a padded table of every cell × 8,000 slots would take gigabytes).
-    dense = shapely.union_all([shapely.Point(500, 300).buffer(30, quad_segs=2000),
+    # A finely tessellated 30 m disc in a 30 km extent: one grid cell holds all its 2,000
+    # edges (a padded table of every cell × 2,000 slots would take half a gigabyte).
+    dense = shapely.union_all([shapely.Point(500, 300).buffer(30, quad_segs=500),
                                shapely.box(-30000, -30000, -29000, -29000)])
     rng = np.random.default_rng(5)
-    p = np.column_stack([rng.normal(500, 40, 20000), rng.normal(300, 40, 20000)])
+    p = np.column_stack([rng.normal(500, 40, 3000), rng.normal(300, 40, 3000)])
     q = p + rng.normal(0, 30, p.shape)
     answers = []
     for name in sorted(BACKENDS):

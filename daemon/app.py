@@ -52,6 +52,7 @@ MODE_LOITER = 12
 MAV_CMD_DO_REPOSITION = 192
 OBSTACLE_MEMORY_S = 30.0
 THREAT_CLEAR_S = 3.0
+THREAT_WATCH_PERIOD_S = 0.1  # the contact monitor runs at 10 Hz
 MISSION_FRESH_S = 10.0
 LOOP_PERIOD_S = 0.01
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
@@ -188,6 +189,10 @@ class Daemon:
         self._uploads: dict[str, int] = {}
         self._fatal: str | None = None
         self.log: DecisionLog | None = None
+        self.link: MavlinkLink | None = None  # set while running
+        self.bus: Any = None
+        self._next_watch_s = float("-inf")
+        self._next_publish_s = float("-inf")
         self.on_upload: Callable[[UploadResult, float], None] | None = None
         self.ready = threading.Event()
 
@@ -328,7 +333,9 @@ class Daemon:
             self.tracker = IntruderTracker(self.geo.to_local)
         while self.bus is not None and not self.bus.contacts.empty():
             self._on_zenoh_contact(self.bus.contacts.get_nowait(), now)
-        self._watch_threats(now)
+        if now >= self._next_watch_s:
+            self._next_watch_s = now + THREAT_WATCH_PERIOD_S
+            self._watch_threats(now)
         while not self._events.empty():
             self._step(self._events.get_nowait())
         self._check_resume(now)
@@ -553,6 +560,10 @@ class Daemon:
     def _publish(self, now: float) -> None:
         if self.bus is None:
             return
+        self.bus.poll()
+        if now < self._next_publish_s:
+            return  # the bus rate-limits too; this saves building the records
+        self._next_publish_s = now + 1.0 / self.cfg.zenoh.publish_hz
         snap = self.telemetry.snapshot(now)
         self.bus.publish("vehicle/state", {
             "t_s": now, "health": snap.health.value, "position": snap.position,
@@ -563,7 +574,6 @@ class Daemon:
             "t_s": now, "phase": self.state.phase.value, "reason": self.state.reason,
             "plan_id": self.state.plan_id, "threat": self.state.threat,
             "may_command": self.state.may_command, "transitions": self.state.transitions})
-        self.bus.poll()
 
     def _note(self, kind: str, **fields: Any) -> None:
         if self.log is not None:

@@ -98,7 +98,11 @@ class DdrrtPort:
         if len(route) == 0:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason="no route ahead")
         obstacles = np.asarray(request.obstacles, dtype=float).reshape(-1, 3)
-        j = rejoin_index(route, obstacles, 2.0 * self._clearance_m)
+        # rejoin past the obstacles and past where each intruder is now (it flies through
+        # the region between): the encounter is behind the rejoin waypoint
+        marks = [obstacles] + [np.asarray([p], dtype=float) for p, _v in request.intruders]
+        spacing = self._r_safe_m if request.intruders else self._clearance_m
+        j = rejoin_index(route, np.vstack(marks), 2.0 * spacing)
         goal = route[j]
         cells = m.locate(np.array([[x, y], goal[:2]]), layer)
         if cells[0] < 0 or cells[1] < 0:

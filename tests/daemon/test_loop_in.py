@@ -114,9 +114,13 @@ def test_discovers_reads_the_mission_and_publishes_on_zenoh_then_falls_back_with
             sub = z.declare_subscriber("strata/t1/**", on)
             wait_until(lambda: d.mission is not None, 10, "mission read")
             assert len(d.mission) == 30
-            wait_until(lambda: "strata/t1/vehicle/state" in got, 10, "vehicle state on zenoh")
-            state = got["strata/t1/vehicle/state"][-1]
-            assert state["health"] == "ok" and state["custom_mode"] == 10
+            def healthy_state() -> Any:
+                with lock:
+                    states = got.get("strata/t1/vehicle/state", [])
+                    return next((st for st in reversed(states) if st["health"] == "ok"), None)
+
+            state = wait_until(healthy_state, 10, "a healthy vehicle state on zenoh")
+            assert state["custom_mode"] == 10 and state["armed"]
             assert abs(state["position"]["lat_deg"] - HOME[0]) < 0.1
             # an obstacle on the route ahead, from "perception" over zenoh
             route = d._route_local()

@@ -185,7 +185,7 @@ def build(terrain: Terrain, layers: Sequence[tuple[float, float]], clearance_m: 
                                   "core_vertices": int(shapely.get_num_coordinates(core))}
         if report_corridors and raw.size and tol > 0:
             t2 = time.perf_counter()
-            exact = inflate(shapely.union_all(raw), grow, join)
+            exact = inflate(raw, grow, join)
             report["corridors_lost"] = _corridors_lost(walled, exact, obst, min_area)
             report["corridors_s"] = time.perf_counter() - t2
         inputs.append(LayerInput(lo, hi, core, obst, report))
@@ -211,4 +211,7 @@ def build(terrain: Terrain, layers: Sequence[tuple[float, float]], clearance_m: 
     m = assemble(terrain.frame, terrain.bounds_m, inputs, radius_m,
                  link_layers=link_layers, params=params, provenance=prov,
                  stats={"stages_s": stages}, progress=progress)
-    return dataclasses.replace(m, terrain_preview=terrain_preview(terrain))
+    t0 = time.perf_counter()
+    preview = terrain_preview(terrain)
+    m.stats["stages_s"]["preview"] = time.perf_counter() - t0
+    return dataclasses.replace(m, terrain_preview=preview)

@@ -47,9 +47,12 @@ CLEAN_M = 1e-3
 ROUND_QUAD_SEGS = 4
 
 
-def inflate(geom: shapely.Geometry, dist_m: float, join: Join | str = Join.MITRE
-            ) -> shapely.Geometry:
-    """Outward offset of `geom` by at least `dist_m` everywhere (⊇ geom ⊕ disc(dist_m))."""
+def inflate(geom: shapely.Geometry | np.ndarray, dist_m: float,
+            join: Join | str = Join.MITRE) -> shapely.Geometry:
+    """Outward offset of `geom` (a geometry, or an array of them taken together) by at least
+    `dist_m` everywhere (⊇ geom ⊕ disc(dist_m)); one geometry comes back."""
+    if isinstance(geom, np.ndarray):
+        geom = shapely.geometrycollections(geom[~shapely.is_empty(geom)])
     if dist_m <= 0.0 or geom is None or shapely.is_empty(geom):
         return geom
     join = Join(join)
@@ -58,18 +61,22 @@ def inflate(geom: shapely.Geometry, dist_m: float, join: Join | str = Join.MITRE
     dim = shapely.get_dimensions(parts)
     areas, lines = parts[dim == 2], parts[dim < 2]
     round_d = dist_m / math.cos(3.0 * math.pi / (8.0 * ROUND_QUAD_SEGS))
-    if join is Join.MITRE:
-        grown = shapely.buffer(areas, dist_m, join_style="mitre", mitre_limit=MITRE_LIMIT,
-                               cap_style="square")
-    else:
-        grown = shapely.buffer(areas, round_d, quad_segs=ROUND_QUAD_SEGS)
+    # One buffer of the whole collection: GEOS unions the offset curves itself, which is
+    # much cheaper than buffering every part and uniting the results.
+    grown = []
+    if areas.size:
+        coll = shapely.geometrycollections(areas)
+        if join is Join.MITRE:
+            grown.append(shapely.buffer(coll, dist_m, join_style="mitre",
+                                        mitre_limit=MITRE_LIMIT, cap_style="square"))
+        else:
+            grown.append(shapely.buffer(coll, round_d, quad_segs=ROUND_QUAD_SEGS))
     if lines.size:
         # Collapsed parts: dissolve back-and-forth runs first, and use round joins, which
         # (unlike a limited mitre) cover a full reversal.
         skel = shapely.union_all(lines)
-        grown = np.concatenate([grown, [shapely.buffer(skel, round_d,
-                                                       quad_segs=ROUND_QUAD_SEGS)]])
-    return shapely.union_all(grown)
+        grown.append(shapely.buffer(skel, round_d, quad_segs=ROUND_QUAD_SEGS))
+    return grown[0] if len(grown) == 1 else shapely.union_all(grown)
 
 
 def _rounded(geom: shapely.Geometry) -> np.ndarray:

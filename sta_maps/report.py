@@ -10,7 +10,7 @@ import numpy as np
 from sta_maps.model import StaMap
 
 STAGE_ORDER = ("read_project", "threshold_contour", "simplify_inflate", "corridors_report",
-               "decompose", "graph", "write")
+               "decompose", "graph", "preview", "write")
 
 
 def summary(m: StaMap) -> dict[str, Any]:

@@ -189,3 +189,16 @@ def test_demo_writes_map_plot_geojson(tmp_path: Path, capsys: pytest.CaptureFixt
         assert (tmp_path / "demo" / name).stat().st_size > 1000
     m = sta_maps.load(tmp_path / "demo" / "jacksboro.sta")
     assert len(m.layers) == 5 and "wrote" in out
+
+
+def test_bench_quick_json_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    # A smoke test: the benchmark measures and prints; no timing is asserted.
+    code, out, _ = run(["bench", "map", "--quick", "--json"], capsys)
+    assert code == 0
+    r = json.loads(out)
+    s = r["sample_5_layers"]
+    assert s["cells"] > 0 and s["floor_s"] > 0 and s["peak_rss_mb"] > 0
+    assert set(s["stages_s"]) >= {"read_project", "threshold_contour", "simplify_inflate",
+                                  "decompose", "graph", "write"}
+    assert r["load"]["map_cells"] >= 10_000
+    assert r["locate"]["batched_queries_per_s"] > 0

@@ -137,9 +137,15 @@ def _locate_bench(map_path: Path) -> dict[str, Any]:
     for p in single:
         m.locate(p[None, :], layer)
     per_call = single.shape[0] / (time.perf_counter() - t0)
+    plain = pts[:100_000].tolist()
+    t0 = time.perf_counter()
+    for x, y in plain:
+        m.locate_point(x, y, layer)
+    per_point = len(plain) / (time.perf_counter() - t0)
     return {"map_cells": m.n_cells, "layer": layer, "layer_cells": int(counts[layer]),
             "index_build_s": index_s, "batched_queries_per_s": batched,
-            "single_point_calls_per_s": per_call, "hit_share": float((hit >= 0).mean())}
+            "single_point_calls_per_s": per_call, "locate_point_calls_per_s": per_point,
+            "hit_share": float((hit >= 0).mean())}
 
 
 def _load_bench(map_path: Path) -> dict[str, Any]:
@@ -227,6 +233,7 @@ def format_report(r: dict[str, Any]) -> str:
     lc = r["locate"]
     lines.append(f"locate: {lc['batched_queries_per_s'] / 1e6:.2f} M queries/s batched "
                  f"(layer {lc['layer']}, {lc['layer_cells']} cells), "
-                 f"{lc['single_point_calls_per_s']:.0f} single-point calls/s, index build "
+                 f"{lc['single_point_calls_per_s']:.0f} one-point locate calls/s, "
+                 f"{lc['locate_point_calls_per_s'] / 1e6:.2f} M locate_point calls/s, index build "
                  f"{lc['index_build_s'] * 1e3:.1f} ms")
     return "\n".join(lines)

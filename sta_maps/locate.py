@@ -10,7 +10,10 @@ a test against the found cell's top edge: O(log n) per point, no Python loop per
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from bisect import bisect_right
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -21,6 +24,15 @@ class _LayerIndex:
     slab_ptr: np.ndarray    # (S+1,) CSR offsets into `cells`
     cells: np.ndarray       # global cell indices, per slab bottom → top
     max_per_slab: int
+    lists: dict[str, list] = field(default_factory=dict, compare=False, repr=False)
+
+    def as_lists(self) -> tuple[list[float], list[int], list[int]]:
+        """The index as Python lists (fast scalar access for `locate_point`)."""
+        if not self.lists:
+            self.lists["xs"] = self.xs.tolist()
+            self.lists["ptr"] = self.slab_ptr.tolist()
+            self.lists["cells"] = self.cells.tolist()
+        return self.lists["xs"], self.lists["ptr"], self.lists["cells"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +68,36 @@ class CellLocator:
             idx.append(_LayerIndex(xs, ptr, (cell[order] + lo).astype(np.int64),
                                    int(per.max()) if per.size else 0))
         return cls(np.asarray(geom, float), tuple(idx))
+
+    @cached_property
+    def _geom_rows(self) -> list[tuple[float, ...]]:
+        return [tuple(r) for r in self.geom.tolist()]
+
+    def locate_point(self, x_m: float, y_m: float, layer: int) -> int:
+        """`locate` for one point without numpy overhead (a few µs): global cell or -1."""
+        if not 0 <= layer < len(self.layers):
+            raise ValueError(f"layer {layer} does not exist (map has {len(self.layers)})")
+        xs, ptr, cells = self.layers[layer].as_lists()
+        if not cells or math.isnan(y_m) or math.isnan(x_m):
+            return -1
+        s = len(xs) - 2 if x_m == xs[-1] else bisect_right(xs, x_m) - 1
+        if s < 0 or s >= len(xs) - 1:
+            return -1
+        g = self._geom_rows
+        first, lo, hi = ptr[s], ptr[s], ptr[s + 1]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            xl, xr, ybl, _, ybr, _ = g[cells[mid]]
+            if ybl + (ybr - ybl) * (x_m - xl) / (xr - xl) <= y_m:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo - 1 < first:
+            return -1
+        c = cells[lo - 1]
+        xl, xr, _, ytl, _, ytr = g[c]
+        yt = ytl + (ytr - ytl) * (x_m - xl) / (xr - xl)
+        return c if y_m <= yt + 1e-9 * (1.0 + abs(y_m)) else -1
 
     def locate(self, xy: np.ndarray, layer: int) -> np.ndarray:
         """Global index of the cell of `layer` containing each point of `xy` (N, 2), or -1.

@@ -184,6 +184,11 @@ class StaMap:
         """
         return self._locator.locate(xy, layer)
 
+    def locate_point(self, x_m: float, y_m: float, layer: int) -> int:
+        """`locate` for a single point, without numpy overhead (for per-step calls in a
+        real-time loop): global cell index or -1."""
+        return self._locator.locate_point(float(x_m), float(y_m), layer)
+
     def is_free(self, xy: np.ndarray, layer: int) -> np.ndarray:
         """(N,) bool: the points lie in a free cell of `layer` (the authoritative free test:
         it also excludes the wall band along the domain boundary)."""

@@ -140,6 +140,7 @@ def _check_map(geom: shapely.Geometry, radius: float, tol: float, join: str) -> 
     if len(polys):
         pts = np.concatenate([pts, m.cell_centroid])
     got_cell = m.locate(pts, 0)
+    assert [m.locate_point(x, y, 0) for x, y in pts.tolist()] == got_cell.tolist()
     if len(polys):
         cover = shapely.covers(polys[:, None], shapely.points(pts)[None, :])
         assert np.array_equal(got_cell >= 0, cover.any(axis=0))

@@ -76,7 +76,7 @@ class Case:
     radius_m: float
     airspeed_mps: float = 30.0
     turn_radius_m: float | None = 250.0
-    step_s: float | None = 2.0
+    step_s: float | None = None  # free extension (range 1 km); 2.0 → V·Δt bounded
     goal_tol_m: float = 60.0
     total_samples: int = 2000
     description: str = ""
@@ -193,32 +193,46 @@ def canyon_case(dem_path: str | Path, layer_m: tuple[float, float] = (1400.0, 16
     start = m.cell_centroid[start_cell]
     goal = tuple(float(v) for v in m.cell_centroid[goal_cell])
     route, wp = _planned_route(m, 0, start, goal, alt, radius_m, simplify="visibility")
-    c = wp[len(wp) // 2]
+    c = _point_along(wp, 0.5)
     fp = shapely.box(c[0] - 150, c[1] - 150, c[0] + 150, c[1] + 150)
     st = AircraftState(float(start[0]), float(start[1]), alt, _heading(start, wp[1]), 0.0)
     return Case("canyon", m, 0, st, (goal[0], goal[1]), route, wp[1:],
                 (Unmapped(fp, 0.0, 5000.0),), radius_m, airspeed_mps=25.0,
-                turn_radius_m=100.0, step_s=2.0, goal_tol_m=50.0,
+                turn_radius_m=100.0, goal_tol_m=50.0,
                 description=f"Grand Canyon layer {layer_m[0]:.0f}–{layer_m[1]:.0f} m, "
-                            f"unmapped 300 m box on waypoint {len(wp) // 2 + 1}")
+                            "unmapped 300 m box half-way along the planned path")
+
+
+def _point_along(wp: np.ndarray, frac: float) -> np.ndarray:
+    """The point at `frac` of the polyline's length."""
+    seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = frac * cum[-1]
+    i = int(np.clip(np.searchsorted(cum, s) - 1, 0, seg.size - 1))
+    t = (s - cum[i]) / seg[i] if seg[i] > 0 else 0.0
+    return wp[i] + t * (wp[i + 1] - wp[i])
 
 
 def _canyon_endpoints(m: StaMap, lo_m: float = 8000.0, hi_m: float = 12000.0
                       ) -> tuple[int, int]:
-    """Two large cells of the largest connected component, 8–12 km apart (deterministic)."""
+    """Two large cells of the largest connected component, 8–12 km apart, whose straight line
+    crosses terrain (so the problem needs the map), chosen deterministically."""
     import networkx as nx
 
+    from planning.collision import CollisionWorld
     from planning.ddrrt.routing import MapRouter
 
     g = MapRouter(m).graph(0)
+    world = CollisionWorld.from_map(m)
     big = np.array(sorted(max(nx.connected_components(g), key=len)))
-    order = big[np.argsort(-m.cell_area_m2[big], kind="stable")][:40]
+    order = big[np.argsort(-m.cell_area_m2[big], kind="stable")][:60]
     c = m.cell_centroid
     for i in order:
         for j in order:
-            if lo_m < float(np.linalg.norm(c[i] - c[j])) < hi_m:
+            if lo_m < float(np.linalg.norm(c[i] - c[j])) < hi_m and not bool(
+                    world.layer_segments_free(c[i][None], c[j][None], 0)[0]):
                 return int(i), int(j)
-    raise ValueError("no pair of large cells 8–12 km apart in the canyon layer")
+    raise ValueError("no pair of large cells 8–12 km apart without line of sight")
 
 
 def wall_case(radius_m: float = 50.0) -> Case:
@@ -654,12 +668,13 @@ def fig41(out: Path, seed: int, runs: int, clock: Clock) -> dict[str, Any]:
     return {"figure": "fig41", "rows": rows}
 
 
-def ddrrt_example(out: Path, case: Case, seed: int, clock: Clock, stem: str) -> dict[str, Any]:
+def ddrrt_example(out: Path, case: Case, seed: int, clock: Clock, stem: str,
+                  overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Figures 47–52 on `case`: one DDRRT run, its decision trace (PDR → SDR → reroute), the
     SDR budget computation, a plot of the forest coloured by mode, and a table."""
     plt = _figure()
     world = case.world()
-    res = DDRRT(case.sta_map, world, case.ddrrt_params(), seed=seed,
+    res = DDRRT(case.sta_map, world, case.ddrrt_params(**(overrides or {})), seed=seed,
                 router=RoutesRouter(case.sta_map)).solve(case.problem(), never_stop, clock)
     fig, ax = plt.subplots(figsize=(12, 8))
     _ax_world(ax, case)

@@ -90,7 +90,33 @@ class OmplPlanner:
         pts = path.sample(spacing)[:, :2]
         return pts if pts.shape[0] >= 2 else np.array([a[:2], b[:2]])
 
+    def _invalid(self, problem: PlanProblem) -> PlannerRun | None:
+        """Reject a blocked start or goal at once (OMPL would wait for valid goal samples)."""
+        s0 = problem.start
+        q = LayerQueries(self.checker, problem.layer, s0.alt_amsl_m, False)
+        for status, (x, y) in ((PlanStatus.INVALID_START, (s0.x_m, s0.y_m)),
+                               (PlanStatus.INVALID_GOAL, problem.goal_xy)):
+            if not q.point(float(x), float(y)):
+                return PlannerRun(self.name, status, None, math.nan, 0, 0, q.checks,
+                                  np.zeros((0, 2)), np.zeros(0, dtype=np.int64))
+        return None
+
+    def _ptc(self, ob: object, done: object, stop: StopCondition) -> object:
+        """Termination: the budget, the caller's stop, or a poll cap (OMPL polls while it
+        waits for goal samples, so a hopeless goal must not spin forever)."""
+        polls = [0]
+        cap = 200 * self.params.total_samples
+
+        def fn() -> bool:
+            polls[0] += 1
+            return bool(done()) or stop() or polls[0] > cap  # type: ignore[operator]
+
+        return ob.PlannerTerminationCondition(fn)  # type: ignore[attr-defined]
+
     def solve(self, problem: PlanProblem, stop: StopCondition = never_stop) -> PlannerRun:
+        bad = self._invalid(problem)
+        if bad is not None:
+            return bad
         if self.name == "ompl_syclop":
             return self._solve_syclop(problem, stop)
         ob, og, _oc, ou = _ompl()
@@ -159,8 +185,7 @@ class OmplPlanner:
         planner.setProblemDefinition(pdef)
         planner.setup()
         budget = p.total_samples
-        ptc = ob.PlannerTerminationCondition(lambda: q.motion_checks >= budget or stop())
-        planner.solve(ptc)
+        planner.solve(self._ptc(ob, lambda: q.motion_checks >= budget, stop))
         exact = bool(pdef.hasExactSolution())
         path_xy = None
         length = math.nan
@@ -229,7 +254,7 @@ class OmplPlanner:
         step_s = max(0.2, min(2.0, math.sqrt(8.0 * p.chord_tol_m * (p.turn_radius_m or 50.0))
                               / v))
         si.setPropagationStepSize(step_s)
-        si.setMinMaxControlDuration(1, 5)
+        si.setMinMaxControlDuration(1, 20)
         si.setup()
 
         class _Grid(oc.GridDecomposition):  # type: ignore[misc, name-defined]
@@ -264,8 +289,11 @@ class OmplPlanner:
         planner.setProblemDefinition(pdef)
         planner.setup()
         budget = p.syclop_check_factor * p.total_samples
-        planner.solve(ob.PlannerTerminationCondition(lambda: q.checks >= budget or stop()))
-        exact = bool(pdef.hasExactSolution())
+        status = planner.solve(self._ptc(ob, lambda: q.checks >= budget, stop))
+        # control planners record their path as approximate in the problem definition even
+        # when the status is exact; the status is what OMPL decided (the judge re-checks the
+        # end against the goal tolerance independently)
+        exact = "Exact" in str(status) or bool(pdef.hasExactSolution())
         path_xy = None
         length = math.nan
         if exact:
@@ -276,6 +304,8 @@ class OmplPlanner:
                             for i in range(geo.getStateCount())])
             path_xy = pts
             length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+            if math.dist(pts[-1], problem.goal_xy) > p.goal_tol_m:  # status said exact, but
+                exact, path_xy, length = False, None, math.nan  # the path stops short
         data = ob.PlannerData(si)
         planner.getPlannerData(data)
         nv = int(data.numVertices())

@@ -30,6 +30,7 @@ class RrtParams:
     goal_bias: float = 0.0  # N of the source; 0 = naive RRT
     airspeed_mps: float = 30.0
     step_s: float | None = 2.0
+    range_m: float | None = 1000.0  # reach of a free extension (step_s None)
     turn_radius_m: float | None = 250.0
     goal_tol_m: float = 60.0
     chord_tol_m: float = 1.0
@@ -51,7 +52,8 @@ class GoalBiasedRRT:
         self.params = params
         self.rng = np.random.default_rng(seed)
         step = None if params.step_s is None else params.airspeed_mps * params.step_s
-        self.steer = Steering(params.turn_radius_m, step, params.chord_tol_m)
+        self.steer = Steering(params.turn_radius_m, step, params.chord_tol_m,
+                              range_m=params.range_m)
         self.name = "rrt" if params.goal_bias == 0 else "goal_biased_rrt"
 
     def solve(self, problem: PlanProblem, stop: StopCondition = never_stop) -> PlannerRun:

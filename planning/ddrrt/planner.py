@@ -143,6 +143,11 @@ class DdrrtParams:
     random_region: RandomRegion = RandomRegion.WINDOW
     use_sdr: bool = True
     sdr_window_cells: int = 2  # C_safe and the next cell (“the next two cells”)
+    # Thin cells (ours): the window grows along the route until it holds this area (None:
+    # π(2R)², room for a turn-around; holonomic 0) and the budget is at least
+    # `sdr_min_branches`; 0.0 / 1 reproduce the source exactly.
+    sdr_min_window_area_m2: float | None = None
+    sdr_min_branches: int = 20
     budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5
@@ -153,8 +158,9 @@ class DdrrtParams:
     layer_change_candidates: int = 30  # forest nodes tried as climb starts
     chord_tol_m: float = 1.0
     max_chord_m: float = 100.0
-    free_range_m: float | None = 1000.0  # reach of a free extension (None: unbounded)
+    free_range_m: float | None = None  # reach of a free extension (None: unbounded)
     keep_free_prefix: bool = True
+    root_loiter_check: bool = True  # fixed-wing: a new tree's root needs a free loiter circle
     heading_weight_m: float | None = None  # None: R for fixed-wing, 0 holonomic
     time_indexed: bool = True
 
@@ -299,6 +305,28 @@ class DDRRT:
         k = run.queries.motion_prefix(pts[:, :2], ts)
         return k == pts.shape[0] - 1, k
 
+    def _viable_root(self, run: _Run, node: int, ext: Extension) -> bool:
+        """Fixed-wing (ours): a new tree's root must leave the aircraft a way out — one of its
+        two loiter circles of radius R is free (one motion query). Appendix A's holonomic
+        sphere can always back out; an aircraft rooted nose-first into a corner cannot, and
+        the new tree, the only one searched, would be stuck there."""
+        r = self.params.turn_radius_m
+        if not r or not self.params.root_loiter_check:
+            return True
+        x, y, h = ext.end_x_m, ext.end_y_m, ext.end_heading_rad
+        theta = np.linspace(0.0, 2.0 * math.pi, 33)
+        for sign in (1.0, -1.0):
+            cx, cy = x - sign * r * math.sin(h), y + sign * r * math.cos(h)
+            ang = h - sign * math.pi / 2 + sign * theta
+            ring = np.column_stack([cx + r * np.cos(ang), cy + r * np.sin(ang)])
+            ts = None
+            if run.queries.time_indexed:
+                t0 = float(run.forest.pose[node, T]) + ext.length_m / self.params.airspeed_mps
+                ts = t0 + r * theta / self.params.airspeed_mps
+            if run.queries.motion(ring, ts):
+                return True
+        return False
+
     def _point_free(self, run: _Run, xy: np.ndarray, t_s: float) -> bool:
         return run.queries.point(float(xy[0]), float(xy[1]), t_s)
 
@@ -399,7 +427,15 @@ class DDRRT:
         idx, cell = self._cell_of(run, safe_xy)
         if idx >= 0:
             run.route_pos = idx
-            window = run.route[idx: idx + self.params.sdr_window_cells]
+            end = idx + self.params.sdr_window_cells
+            area = self.sta_map.cell_area_m2
+            min_area = self.params.sdr_min_window_area_m2
+            if min_area is None:
+                min_area = math.pi * (2.0 * (self.params.turn_radius_m or 0.0)) ** 2
+            while (end < len(run.route) and float(area[list(run.route[idx:end])].sum())
+                   < min_area):
+                end += 1
+            window = run.route[idx:end]
         else:
             nxt = run.route[min(run.route_pos + 1, len(run.route) - 1)]
             window = (cell, nxt) if cell >= 0 and cell != nxt else (nxt,)
@@ -409,6 +445,8 @@ class DDRRT:
         radius = getattr(self.checker, "radius_m", None) if self.params.budget_disc_cap else None
         run.budget = compute_sdr_budget(self.sta_map.cell_area_m2, window, layer.free_area_m2,
                                         max(base, 1), radius)
+        if run.budget.branches < self.params.sdr_min_branches:
+            run.budget = replace(run.budget, branches=self.params.sdr_min_branches)
         run.schedule = SdrSchedule(window, run.budget.branches)
         run.mode = Mode.SDR
         run.active_tree = int(run.forest.tree[run.last_safe_node])
@@ -430,7 +468,8 @@ class DDRRT:
             g_next = self.sta_map.cell_geom[nxt]  # type: ignore[union-attr]
             x2 = np.array(map_one(u, v, g_next, self.params.sampler))
             node, ext, ok = self._try_extend(run, x2, run.active_tree)
-            if ok and in_cell(ext.end_x_m, ext.end_y_m, g_next):
+            if (ok and in_cell(ext.end_x_m, ext.end_y_m, g_next)
+                    and self._viable_root(run, node, ext)):
                 new_node = self._add(run, node, ext, new_tree=True)
                 run.active_tree = int(run.forest.tree[new_node])
                 rooted = True
@@ -642,9 +681,15 @@ class DDRRT:
         p = self.params
         f = run.forest
         goal = np.asarray(problem.goal_xy, float)
-        order = np.argsort(np.hypot(f.pose[: f.n, X] - goal[0], f.pose[: f.n, Y] - goal[1]))
-        candidates = [run.last_safe_node] + [int(i) for i in order[: p.layer_change_candidates]
-                                             if int(i) != run.last_safe_node]
+        order = np.argsort(np.hypot(f.pose[: f.n, X] - goal[0], f.pose[: f.n, Y] - goal[1]),
+                           kind="stable")
+        # nearest to the goal first, but spread over the whole forest: the nodes nearest the
+        # goal crowd against the obstacle that stopped SDR, where a climb has least room
+        pick = np.unique(np.linspace(0, order.size - 1, min(order.size,
+                                                             p.layer_change_candidates)
+                                     ).round().astype(int))
+        candidates = [run.last_safe_node] + [int(order[i]) for i in pick
+                                             if int(order[i]) != run.last_safe_node]
 
         def motion(a: np.ndarray, b: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
             run.queries.checks += 1

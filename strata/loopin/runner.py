@@ -9,8 +9,9 @@ processes talking real MAVLink over loopback UDP, judged by the SITL's ground tr
    rejoin; route-relative obstacles and intruders are placed;
 2. writes the SITL scenario (`sitl.toml`, home = the route's start, the aircraft airborne on
    its first leg in AUTO) and the daemon's config (`daemon.toml`);
-3. starts `python -m strata sitl --mavlink udpin:127.0.0.1:P --speedup N` and
-   `python -m strata daemon --connect udpout:127.0.0.1:P` (through the seeded link proxy when
+3. starts `python -m strata sitl --mavlink udpin:127.0.0.1:P --speedup N` and the daemon
+   (`python -m strata.loopin.daemon_main --connect udpout:127.0.0.1:P`: `strata daemon` with
+   the DDRRT given the mission's airspeed and turn radius) (through the seeded link proxy when
    the scenario asks for link faults) on free ports; a passive MAVLink monitor on the SITL's
    port ends the flight early once the aircraft is within `goal_radius_m` of the goal;
 4. waits with hard timeouts, stops each process by PID (SIGTERM, then SIGKILL), and reads the
@@ -537,6 +538,11 @@ def prepare(sc: LoopinScenario, out: Path) -> Prepared:
     sitl["start"] = {"alt_amsl_m": pos[0][2], "heading_deg": heading,
                      "airspeed_mps": r.airspeed_mps, "mode": "AUTO"}
     sitl["mission"] = {"file": str((out / "mission.plan").resolve())}
+    # the map knows the terrain; the daemon would turn every terrain ray hit into an
+    # obstacle box (obstacle_id 0 is not filtered), so terrain contacts are off by default
+    sensors = dict(sitl.get("sensors", {}))
+    sensors.setdefault("terrain_contacts", False)
+    sitl["sensors"] = sensors
     g = dict(sitl.get("guidance", {}))
     g.setdefault("airspeed_cruise_mps", r.airspeed_mps)
     g.setdefault("rtl_alt_rel_m", 0.0)
@@ -620,10 +626,14 @@ def fly(prep: Prepared, out: Path, *, speedup: float, timeout_s: float,
                               seed=sc.seed).start()
             daemon_port = proxy.listen_address[1]
         wall_budget = prep.duration_s / speedup + 30.0
-        daemon_cmd = [sys.executable, "-m", "strata", "daemon", "--config",
+        r = sc.route
+        turn_r = r.airspeed_mps ** 2 / (9.80665 * math.tan(math.radians(r.max_bank_deg)))
+        daemon_cmd = [sys.executable, "-m", "strata.loopin.daemon_main", "--config",
                       str(prep.daemon_toml), "--connect", f"udpout:127.0.0.1:{daemon_port}",
-                      "--log-dir", str(out / "daemon"), "--no-zenoh", "--duration",
-                      f"{wall_budget:.0f}"]
+                      "--log-dir", str(out / "daemon"), "--duration", f"{wall_budget:.0f}",
+                      "--airspeed", f"{r.airspeed_mps:g}", "--turn-radius", f"{turn_r:.1f}"]
+        if sc.stock_planner:
+            daemon_cmd.append("--stock")
         if not sc.map.none:
             daemon_cmd += ["--map", str(prep.map_path)]
         daemon = Child(daemon_cmd, out / "daemon_proc")

@@ -13,7 +13,9 @@ are) plus the tables the loop-in needs:
   `airspeed_mps`, `max_bank_deg`, `leg_max_m` (legs are split so the daemon has waypoints
   to rejoin);
 - `[daemon]`: supervisor options (`obstacle_clearance_m`, `r_safe_m`, `planner_budget_s`,
-  `fallback`, ...) and `link_faults` (`drop_p`, `duplicate_p`, `reorder_p`, `delay_s`,
+  `fallback`, ...), `stock_planner` (true: the DDRRT with its default parameters, as
+  `strata daemon` builds it; default: tuned to the mission's airspeed and turn radius) and
+  `link_faults` (`drop_p`, `duplicate_p`, `reorder_p`, `delay_s`,
   `jitter_s`: the loopback link proxy between the daemon and the SITL);
 - `[loopin]`: `speedup`, `timeout_s`, `goal_radius_m`;
 - `[expect]`: `outcome` (`reached_goal` or `fallback`), `max_collisions`, `min_reroutes`,
@@ -111,6 +113,7 @@ class LoopinScenario:
     duration_s: float | None
     expect: Expectation
     sitl: dict[str, Any] = field(default_factory=dict)
+    stock_planner: bool = False
 
 
 def _err(path: Path, where: str, msg: str) -> InputFileError:
@@ -154,6 +157,13 @@ def _unknown(path: Path, table: dict[str, Any], allowed: set[str], where: str) -
     for k in table:
         if k not in allowed:
             raise _err(path, f"{where}.{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _bool(path: Path, table: dict[str, Any], key: str, where: str) -> bool:
+    v = table.get(key, False)
+    if not isinstance(v, bool):
+        raise _err(path, f"{where}.{key}", f"must be true or false, got {v!r}")
+    return v
 
 
 def _map_spec(path: Path, t: dict[str, Any]) -> MapSpec:
@@ -202,7 +212,7 @@ def _route_spec(path: Path, t: dict[str, Any]) -> RouteSpec:
 
 
 def _daemon(path: Path, t: dict[str, Any]) -> tuple[dict[str, Any], dict[str, float]]:
-    _unknown(path, t, {*SUPERVISOR_KEYS, "link_faults"}, "daemon")
+    _unknown(path, t, {*SUPERVISOR_KEYS, "link_faults", "stock_planner"}, "daemon")
     sup: dict[str, Any] = {}
     for k, typ in SUPERVISOR_KEYS.items():
         if k not in t:
@@ -299,7 +309,8 @@ def parse_scenario(text: str, path: Path) -> LoopinScenario:
         or 200.0,
         duration_s=_num(path, data, "duration_s", "top level", None, lo=1.0, hi=1e5,
                         lo_open=True),
-        expect=_expect(path, _table(path, data, "expect")), sitl=sitl)
+        expect=_expect(path, _table(path, data, "expect")), sitl=sitl,
+        stock_planner=_bool(path, _table(path, data, "daemon"), "stock_planner", "daemon"))
 
 
 def load_scenario(path: str | Path) -> LoopinScenario:

@@ -75,13 +75,12 @@ def mask_footprint(mask: np.ndarray, terrain: Terrain) -> np.ndarray:
         if bad.any():
             polys[bad] = shapely.make_valid(polys[bad], method="linework")
         out.append(polys)
-    small = np.flatnonzero(outer & (sizes < 3))
-    if small.size:
-        starts = np.concatenate([[0], np.cumsum(sizes)])
-        geoms = []
-        for i in small:
-            p = xy[starts[i]:starts[i + 1]]
-            geoms.append(shapely.Point(p[0]) if sizes[i] == 1 or np.all(p[0] == p[-1])
-                         else shapely.LineString(p))
-        out.append(np.array(geoms, dtype=object))
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    one = np.flatnonzero(outer & (sizes == 1))
+    if one.size:
+        out.append(shapely.points(xy[starts[one]]))
+    two = np.flatnonzero(outer & (sizes == 2))
+    if two.size:
+        seg = np.stack([xy[starts[two]], xy[starts[two] + 1]], axis=1)
+        out.append(shapely.linestrings(seg))
     return np.concatenate(out) if out else np.empty(0, dtype=object)

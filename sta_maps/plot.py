@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -133,9 +134,10 @@ def plot_map(m: StaMap, out: str | os.PathLike[str], layer: int | None = None, *
             ax.set_visible(False)
         for ax, k in zip(axes.flat, layers, strict=False):
             draw_layer(ax, m, k)
-        name = m.provenance.get("dem_name", m.provenance.get("source", "map"))
-        fig.suptitle(f"STA map of {name}: {m.n_cells} cells, {m.portal_cells.shape[0]} "
-                     f"portals, {m.link_cells.shape[0]} links", fontsize=10)
+        name = str(m.provenance.get("dem_name", m.provenance.get("source", "map")))
+        title = (f"STA map of {name}: {m.n_cells} cells, {m.portal_cells.shape[0]} "
+                 f"portals, {m.link_cells.shape[0]} links")
+        fig.suptitle("\n".join(textwrap.wrap(title, width=int(60 * ncol))), fontsize=9)
         fig.tight_layout()
         import io
 

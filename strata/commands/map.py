@@ -41,7 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="a layer in metres AMSL (repeatable); use --layer=-10:100 for "
                    "negative floors")
     b.add_argument("--layers", choices=["auto"], default=None,
-                   help="'auto': layers covering the DEM's relief (see --step, --count)")
+                   help="'auto': layers covering the DEM's relief (see --step, --count); "
+                   "the default when no --layer is given")
     b.add_argument("--step", type=float, default=None, help="auto layer thickness (m)")
     b.add_argument("--count", type=int, default=None,
                    help="number of auto layers (default 5 when --step is not given)")

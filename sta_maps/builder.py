@@ -39,8 +39,8 @@ from strata.errors import UserError
 
 #: Free space is computed with snap-rounding on this grid (m): GEOS's floating overlay can
 #: return wrong polygons on nearly collinear edges (seen in the property tests), snap
-#: rounding cannot. Cells may therefore reach ≤ GRID_M/2 into the inflated obstacles, which
-#: are conservative by far more than that.
+#: rounding cannot. Cells keep ~GRID_M clear of the stored obstacles and the wall to absorb
+#: the rounding.
 GRID_M = 1e-3
 Progress = Callable[[str, int, int], None]
 
@@ -177,6 +177,8 @@ def assemble(frame: Frame, domain_m: tuple[float, float, float, float],
     stats = dict(stats or {})
     stages = dict(stats.get("stages_s", {}))
     walled = shapely.box(xmin + r, ymin + r, xmax - r, ymax - r)
+    walled_in = shapely.box(xmin + r + GRID_M, ymin + r + GRID_M, xmax - r - GRID_M,
+                            ymax - r - GRID_M)
     scale = max(xmax - xmin, ymax - ymin)
     min_area = 1e-12 * scale * scale
     geoms, layer_objs, reports = [], [], []
@@ -185,7 +187,9 @@ def assemble(frame: Frame, domain_m: tuple[float, float, float, float],
         if progress is not None:
             progress("decompose", k, len(layers))
         obst = polygonal(li.obstacles)
-        free = (shapely.difference(walled, obst, grid_size=GRID_M)
+        # Snap rounding moves the free boundary by ≤ GRID_M/√2; subtracting the obstacles
+        # grown by GRID_M (and a wall moved in by GRID_M) keeps cells out of `obstacles`.
+        free = (shapely.difference(walled_in, inflate(obst, GRID_M), grid_size=GRID_M)
                 if not shapely.is_empty(obst) else walled)
         dec = decompose(free, min_area_m2=min_area)
         free_area = float(shapely.area(free))

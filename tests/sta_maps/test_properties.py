@@ -73,10 +73,10 @@ def _check_map(geom: shapely.Geometry, radius: float, tol: float, join: str) -> 
     g = m.cell_geom
     polys = m.cell_polygons(0)
     walled = shapely.box(radius, radius, W - radius, H - radius)
-    # Free space is snap-rounded on a 1 mm grid (sta_maps.builder.GRID_M): areas may differ
-    # by up to half a grid step along every boundary.
+    # Free space is snap-rounded on a 1 mm grid and kept ~1 mm off the obstacles and the
+    # wall (sta_maps.builder.GRID_M): areas may differ by a few mm along every boundary.
     perimeter = float(shapely.length(polys).sum()) + 2 * (W + H)
-    eps_a = GRID_M * perimeter + 1e-6
+    eps_a = 4 * GRID_M * perimeter + 1e-6
     # Well-formed trapezoids with vertical sides inside the walled domain.
     assert np.all(g[:, 1] > g[:, 0])
     assert np.all(g[:, 3] >= g[:, 2]) and np.all(g[:, 5] >= g[:, 4])
@@ -92,7 +92,9 @@ def _check_map(geom: shapely.Geometry, radius: float, tol: float, join: str) -> 
     # disc sweep of the original footprint (round buffer slightly inside the true sweep).
     obst = m.layers[0].obstacles
     if len(polys) and not shapely.is_empty(geom):
-        assert shapely.area(shapely.intersection(polys, obst, grid_size=1e-6)).sum() < eps_a
+        # Cells stay off the stored obstacles (up to the 1e-6 m grid of this check).
+        assert shapely.area(shapely.intersection(polys, obst, grid_size=1e-6)).sum() < (
+            1e-6 * perimeter + 1e-9)
         sweep = (shapely.buffer(geom, radius * (1 - 1e-6), quad_segs=16) if radius > 0
                  else _areal(geom))
         assert shapely.area(shapely.intersection(polys, sweep, grid_size=1e-6)).sum() < eps_a

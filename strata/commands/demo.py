@@ -1,30 +1,46 @@
-"""`strata demo --out DIR`: the main job on the embedded default data (interim: the STA map
-of the Jacksboro DEM; a later part turns it into the flight demo)."""
+"""`strata demo [--out DIR] [--dem FILE]`: the main job end to end (issue 7) — the STA map,
+a planned mission, a hidden mast on the route, the SITL and the daemon as separate
+processes over loopback MAVLink, and the verdict from the SITL's ground truth
+(`strata.loopin.demo`)."""
 
 from __future__ import annotations
 
 import argparse
+import math
 
 ORDER = 1
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "demo", help="run the main job on the embedded Jacksboro DEM",
-        description="Build the STA map of the embedded Jacksboro fault DEM (5 automatic "
-        "layers) and write DIR/jacksboro.sta, DIR/map.png and DIR/map.geojson.")
+        "demo", help="fly the main job: map, mission, hidden obstacle, SITL + daemon",
+        description="Build the STA map (embedded Jacksboro DEM by default; DIR/jacksboro.sta, "
+        "map.png, map.geojson), plan a flyable mission, put a mast the map does not know on "
+        "the route, and fly it with the SITL and the daemon as separate processes over "
+        "loopback MAVLink. Writes DIR/flight.png, flight.tlog, decisions.jsonl, "
+        "summary.json. Exit 0 only if the goal was reached with no ground-truth collision.")
     p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
+    p.add_argument("--dem", default=None, help="fly this DEM instead of the embedded one")
+    p.add_argument("--crs", default=None, help="CRS of a DEM without one (e.g. EPSG:4326)")
+    p.add_argument("--seed", type=int, default=1, help="route choice on --dem (default 1)")
+    p.add_argument("--speedup", type=float, default=5.0,
+                   help="SITL time over wall time (default 5)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from sta_maps.demo import run_demo
-    from sta_maps.report import format_summary
+    from strata.errors import UserError
+    from strata.loopin.demo import run_flight_demo
 
-    r = run_demo(args.out)
-    print(format_summary(r.sta_map))
-    print(f"build {r.build_s:.2f} s, save {r.save_s:.2f} s, GeoJSON {r.export_s:.2f} s, "
-          f"plot {r.plot_s:.2f} s")
-    for p in (r.map_path, r.geojson_path, r.plot_path):
-        print(f"wrote {p}")
-    return 0
+    if not (1.0 <= args.speedup <= 20.0):
+        raise UserError(f"--speedup {args.speedup}: must be in [1, 20]")
+    d = run_flight_demo(args.out, dem=args.dem, crs=args.crs, seed=args.seed,
+                        speedup=args.speedup, say=lambda s: print(s, flush=True))
+    r = d.result
+    clear = "n/a" if math.isnan(r.min_clearance_m) else f"{r.min_clearance_m:.0f} m"
+    print(f"result: {r.outcome.value}; reached goal {r.reached_goal}, collisions "
+          f"{r.collisions}, min clearance {clear}, reroutes {r.reroutes}, layer changes "
+          f"{r.layer_changes}, fallbacks {r.fallbacks}; {r.wall_s:.0f} s")
+    for f in d.files:
+        print(f"wrote {f}")
+    return 0 if (r.reached_goal and r.collisions == 0) else 1

@@ -576,7 +576,7 @@ def run_loaded(sc: LoopinScenario, out_dir: str | Path, *, speedup: float | None
                progress: Callable[[str], None] | None = None) -> Result:
     """Fly a loaded scenario; never raises for a failed flight (the Result says why)."""
     say = progress or (lambda s: None)
-    out = Path(out_dir)
+    out = Path(out_dir).resolve()  # the children run in the repository folder
     if out.exists() and not out.is_dir():
         raise UserError(f"{out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,51 @@
+"""`strata campaign --terrain DEM --runs N [--workers K | --scheduler tcp://HOST:8786]
+[--out DIR] [--seed S]`: seeded random loop-in scenarios on one DEM, run in parallel with
+Dask, with the offline baseline planners side by side (`strata.loopin.campaign`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+ORDER = 52
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "campaign", help="Monte Carlo loop-in campaign on a DEM (Dask)",
+        description="Seeded random scenarios (hidden obstacles on or near the planned route, "
+        "intruders on collision courses, wind) flown as loop-ins (SITL + daemon "
+        "subprocesses) on a Dask LocalCluster (127.0.0.1) or an existing scheduler; "
+        "writes DIR/results.csv, summary.json, campaign.png.")
+    p.add_argument("--terrain", required=True, metavar="DEM", help="DEM file")
+    p.add_argument("--crs", default=None, help="CRS of a DEM without one")
+    p.add_argument("--runs", type=int, required=True, metavar="N")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=2, metavar="K",
+                   help="local Dask workers (default 2)")
+    g.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="an existing Dask scheduler")
+    p.add_argument("--out", default="campaign_out")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speedup", type=float, default=5.0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from strata.errors import UserError
+    from strata.loopin.campaign import run_campaign
+
+    if args.workers < 1 or args.workers > 64:
+        raise UserError(f"--workers {args.workers}: must be in [1, 64]")
+    if args.seed < 0:
+        raise UserError(f"--seed {args.seed}: must be ≥ 0")
+    s = run_campaign(args.terrain, args.runs, args.out, seed=args.seed, workers=args.workers,
+                     scheduler=args.scheduler, crs=args.crs, speedup=args.speedup,
+                     say=(lambda m: None) if args.json else print)
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print(json.dumps(s, indent=2))
+        print(f"wrote {args.out}/results.csv, summary.json, campaign.png")
+    return 0

@@ -1,0 +1,63 @@
+"""`strata scenario run S.toml [--out DIR] [--json]`: one loop-in run (SITL + daemon as
+separate processes over loopback MAVLink) with its verdict from the SITL's ground truth
+(issue 7; format in docs/scenarios.md, runner in `strata.loopin.runner`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+ORDER = 50
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "scenario", help="run a loop-in scenario (SITL + daemon) and judge it",
+        description="Loop-in scenarios: the SITL and the daemon as separate processes "
+        "talking MAVLink over loopback UDP; the verdict comes from the SITL's ground truth.")
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    r = sub.add_parser("run", help="fly one scenario file")
+    r.add_argument("scenario", metavar="S.toml")
+    r.add_argument("--out", default=None, help="output folder (default scenario_out/<name>)")
+    r.add_argument("--speedup", type=float, default=None, help="override [loopin] speedup")
+    r.add_argument("--timeout", type=float, default=None, help="hard wall-clock limit, s")
+    r.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    r.set_defaults(func=run)
+
+
+def format_result(res: object) -> str:
+    """A short human summary of a `strata.loopin.Result`."""
+    from strata.loopin import Result
+
+    assert isinstance(res, Result)
+    clear = "n/a" if math.isnan(res.min_clearance_m) else f"{res.min_clearance_m:.0f} m"
+    lat = ("n/a" if not res.decision_latency_s else
+           f"median {res.latency_median_s * 1000:.0f} ms, max {res.latency_max_s * 1000:.0f} ms")
+    return (f"{res.name}: {res.outcome.value} ({'PASS' if res.passed else 'FAIL'}); "
+            f"collisions {res.collisions}, min clearance {clear}, reroutes {res.reroutes}, "
+            f"layer changes {res.layer_changes}, fallbacks {res.fallbacks}, decision "
+            f"latency {lat}; {res.wall_s:.0f} s wall" + (f"; {res.detail}" if res.detail
+                                                         else ""))
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from strata.errors import UserError
+    from strata.loopin import load_scenario, run_loaded
+
+    sc = load_scenario(args.scenario)
+    if args.speedup is not None and not (0.5 <= args.speedup <= 50):
+        raise UserError(f"--speedup {args.speedup}: must be in [0.5, 50]")
+    if args.timeout is not None and not args.timeout > 0:
+        raise UserError(f"--timeout {args.timeout}: must be > 0 s")
+    out = Path(args.out) if args.out else Path("scenario_out") / sc.name
+    res = run_loaded(sc, out, speedup=args.speedup, timeout_s=args.timeout,
+                     progress=None if args.json else print)
+    if args.json:
+        print(json.dumps(res.to_dict()))
+    else:
+        print(format_result(res))
+        print(f"wrote {out}/result.json, {out}/sitl/, {out}/daemon/")
+    return 0 if res.passed else 1

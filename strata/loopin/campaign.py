@@ -1,0 +1,328 @@
+"""Monte Carlo campaigns (issue 7, "campaigns"): seeded random loop-in scenarios on one DEM,
+run in parallel with Dask, with the same cases planned offline by the baseline planners.
+
+`generate_cases(...)` draws each case from its own seed: a flyable route across a layer
+(`strata.loopin.demo.pick_route`), 1–2 hidden cylinders on or near the route, an intruder on
+a head-on or crossing collision course with probability 0.3, wind 0–8 m/s. Each Dask task
+(`run_case`) flies one case as a loop-in (SITL + daemon subprocesses, hard timeouts: a task
+cannot hang) and then plans the same world offline with each baseline planner
+(`planning.experiments.run_planner` + `judge`: the daemon cannot swap planners, so the
+baselines go through the planners' offline interface — start at the route's start, the
+hidden obstacles known, success = a path to the goal clearing the raw obstacles).
+`run_campaign(...)` gathers the rows into `results.csv`, `summary.json` and `campaign.png`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from strata.errors import NoRouteError, UserError
+from strata.loopin.demo import DAEMON_OPTIONS, pick_route
+from strata.loopin.runner import toml_text, write_json_atomic, write_text_atomic
+
+BASELINES = ("ddrrt", "goal_biased_rrt", "rrt")
+CSV_COLUMNS = ("case", "seed", "outcome", "passed", "reached_goal", "collisions",
+               "min_clearance_m", "min_terrain_clearance_m", "reroutes", "layer_changes",
+               "fallbacks", "threats", "latency_median_s", "latency_max_s", "route_length_m",
+               "wall_s", "n_obstacles", "intruder", "wind_mps", "detail")
+
+
+@dataclass(frozen=True)
+class CampaignCase:
+    """One generated case: its scenario file and what was drawn."""
+
+    index: int
+    seed: int
+    path: Path
+    n_obstacles: int
+    intruder: str
+    wind_mps: float
+    start_xy: tuple[float, float]
+    goal_xy: tuple[float, float]
+    alt_amsl_m: float
+    layer: int
+    obstacles: tuple[tuple[float, float, float], ...]  # route fraction, lateral m, radius m
+
+
+def generate_cases(sta_map: Any, map_path: Path, dem: Path, crs: str | None, runs: int,
+                   seed: int, out: Path, *, speedup: float = 5.0) -> list[CampaignCase]:
+    """Write `runs` seeded loop-in scenarios into out/cases/ (see the module docstring)."""
+    cases_dir = out / "cases"
+    cases_dir.mkdir(parents=True, exist_ok=True)
+    cases = []
+    for i in range(runs):
+        s = seed * 100_003 + i
+        rng = np.random.default_rng(s)
+        route = pick_route(sta_map, rng)
+        n_obs = int(rng.integers(1, 3))
+        obstacles = []
+        for _ in range(n_obs):
+            obstacles.append((float(rng.uniform(0.3, 0.7)), float(rng.normal(0.0, 40.0)),
+                              float(rng.uniform(20.0, 60.0))))
+        intruder = "none"
+        if rng.random() < 0.3:
+            intruder = "head_on" if rng.random() < 0.5 else "crossing"
+        wind = float(rng.uniform(0.0, 8.0))
+        data: dict[str, Any] = {
+            "name": f"case-{i:04d}", "seed": s,
+            "map": {"sta": str(map_path.resolve())},
+            "route": {"from_local_m": list(route.start_xy), "to_local_m": list(route.goal_xy),
+                      "alt_amsl_m": route.alt_amsl_m, "airspeed_mps": 30.0,
+                      "max_bank_deg": 40.0},
+            "dem": {"path": str(dem.resolve()), **({"crs": crs} if crs else {})},
+            "wind": {"speed_mps": wind, "from_deg": float(rng.uniform(0.0, 360.0))},
+            "obstacle": [{"name": f"hidden{k}", "route_fraction": f, "lateral_offset_m": d,
+                          "radius_m": r, "height_agl_m": 400.0}
+                         for k, (f, d, r) in enumerate(obstacles)],
+            "daemon": dict(DAEMON_OPTIONS),
+            "loopin": {"speedup": speedup, "timeout_s": 200.0},
+            "expect": {"outcome": "reached_goal"},
+        }
+        if intruder != "none":
+            data["intruder"] = [{"name": "intruder", "route_fraction":
+                                 float(rng.uniform(0.4, 0.7)), "approach": intruder,
+                                 "speed_mps": float(rng.uniform(20.0, 40.0))}]
+        p = cases_dir / f"case-{i:04d}.toml"
+        write_text_atomic(p, toml_text(data))
+        cases.append(CampaignCase(i, s, p, n_obs, intruder, wind, route.start_xy,
+                                  route.goal_xy, route.alt_amsl_m, route.layer,
+                                  tuple(obstacles)))
+    return cases
+
+
+def offline_baselines(case: CampaignCase, map_path: str, planners: Sequence[str],
+                      budget_s: float = 5.0) -> dict[str, Any]:
+    """The case's world planned offline by each planner: success, clearance, wall time."""
+    import shapely
+
+    from planning.ddrrt import AircraftState
+    from planning.experiments import Case, Unmapped, judge, run_planner
+    from planning.waypoints import route_options
+    from sta_maps.io import load
+
+    m = load(map_path)
+    from planning.collision import CollisionWorld
+
+    world = CollisionWorld.from_map(m)
+    opts = route_options(m, world, case.start_xy, case.goal_xy, case.alt_amsl_m, k=1)
+    if not opts:
+        return {p: {"success": False, "detail": "no route"} for p in planners}
+    wp = opts[0].waypoints.xyz[:, :2]
+    line = shapely.LineString(wp)
+    unmapped = []
+    for f, d, r in case.obstacles:
+        p = line.interpolate(f, normalized=True)
+        q = line.interpolate(min(1.0, f + 1e-3), normalized=True)
+        u = np.array([q.x - p.x, q.y - p.y])
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        c = np.array([p.x, p.y]) + d * np.array([u[1], -u[0]])
+        unmapped.append(Unmapped(shapely.Point(*c).buffer(r, 32), case.alt_amsl_m - 200.0,
+                                 case.alt_amsl_m + 400.0))
+    heading = math.atan2(wp[1, 1] - wp[0, 1], wp[1, 0] - wp[0, 0])
+    c = Case(name=f"case-{case.index}", sta_map=m, layer=case.layer,
+             start=AircraftState(case.start_xy[0], case.start_xy[1], case.alt_amsl_m, heading),
+             goal_xy=case.goal_xy, route=tuple(int(x) for x in opts[0].route.cells),
+             waypoints=wp, unmapped=tuple(unmapped), radius_m=float(world.radius_m),
+             turn_radius_m=30.0 ** 2 / (9.80665 * math.tan(math.radians(40.0))))
+    out: dict[str, Any] = {}
+    for planner in planners:
+        t_end = time.monotonic() + budget_s
+
+        def stop(*_a: Any, t_end: float = t_end) -> bool:
+            return time.monotonic() > t_end
+
+        try:
+            run, _ = run_planner(c, planner, case.seed, time.monotonic, stop)
+            chk = judge(c, run)
+            out[planner] = {"success": bool(chk.success), "clearance_m": chk.clearance_m,
+                            "flyable": bool(chk.flyable), "wall_s": run.wall_s,
+                            "samples": run.samples}
+        except Exception as exc:  # a planner failure is a recorded result
+            out[planner] = {"success": False, "detail": f"{type(exc).__name__}: {exc}"}
+    return out
+
+
+def run_case(case: CampaignCase, out_dir: str, map_path: str,
+             planners: Sequence[str]) -> dict[str, Any]:
+    """One Dask task: the loop-in (subprocesses, hard timeouts) and the offline baselines."""
+    from strata.loopin.runner import run_scenario
+
+    try:
+        res = run_scenario(case.path, Path(out_dir) / "runs" / case.path.stem)
+        row = {"case": case.index, "seed": case.seed, "outcome": res.outcome.value,
+               "passed": res.passed, "reached_goal": res.reached_goal,
+               "collisions": res.collisions, "min_clearance_m": res.min_clearance_m,
+               "min_terrain_clearance_m": res.min_terrain_clearance_m,
+               "reroutes": res.reroutes, "layer_changes": res.layer_changes,
+               "fallbacks": res.fallbacks, "threats": res.threats,
+               "latency_median_s": res.latency_median_s, "latency_max_s": res.latency_max_s,
+               "route_length_m": res.route_length_m, "wall_s": res.wall_s,
+               "detail": res.detail[:200]}
+    except Exception as exc:  # recorded, never raised into the campaign
+        row = {"case": case.index, "seed": case.seed, "outcome": "crashed", "passed": False,
+               "detail": f"{type(exc).__name__}: {exc}"[:200]}
+    row.update({"n_obstacles": case.n_obstacles, "intruder": case.intruder,
+                "wind_mps": round(case.wind_mps, 2)})
+    try:
+        base = offline_baselines(case, map_path, planners)
+    except Exception as exc:
+        base = {p: {"success": False, "detail": repr(exc)} for p in planners}
+    for p, b in base.items():
+        row[f"offline_{p}_success"] = b.get("success", False)
+        row[f"offline_{p}_clearance_m"] = b.get("clearance_m", math.nan)
+    return row
+
+
+def _client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler, timeout="10s"), None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None, scheduler_port=0,
+                           silence_logs=40)
+    return Client(cluster), cluster
+
+
+def run_campaign(dem: str, runs: int, out_dir: str, *, seed: int = 0, workers: int = 2,
+                 scheduler: str | None = None, crs: str | None = None,
+                 planners: Sequence[str] = BASELINES, speedup: float = 5.0,
+                 say: Callable[[str], None] = print) -> dict[str, Any]:
+    """Build the map, generate the cases, run them on Dask, write the tables and the plot."""
+    from sta_maps import io
+    from sta_maps.dem import auto_layers, build
+    from sta_maps.terrain import read_dem
+
+    if runs < 1:
+        raise UserError(f"--runs {runs}: must be ≥ 1")
+    dem_p = Path(dem)
+    if not dem_p.exists():
+        raise UserError(f"--terrain {dem}: no such file")
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    terrain = read_dem(dem_p, crs=crs)
+    m = build(terrain, auto_layers(terrain, clearance_m=30.0, count=5), clearance_m=30.0,
+              radius_m=15.0, provenance={"dem_path": str(dem_p.resolve())})
+    map_path = io.save(m, out / "map.sta")
+    try:
+        cases = generate_cases(m, map_path, dem_p, crs, runs, seed, out, speedup=speedup)
+    except NoRouteError as exc:
+        raise NoRouteError(f"{dem}: {exc}") from None
+    say(f"{len(cases)} cases on {dem_p.name} ({m.n_layers} layers, {m.n_cells} cells); "
+        f"{'scheduler ' + scheduler if scheduler else f'{workers} local workers'}")
+    client, cluster = _client(workers, scheduler)
+    rows: list[dict[str, Any]] = []
+    try:
+        from dask.distributed import as_completed
+
+        futs = [client.submit(run_case, c, str(out), str(map_path), tuple(planners),
+                              pure=False, key=f"case-{c.index}-{seed}") for c in cases]
+        for fut in as_completed(futs):
+            try:
+                row = fut.result()
+            except Exception as exc:
+                row = {"case": -1, "outcome": "crashed", "detail": repr(exc)[:200]}
+            rows.append(row)
+            say(f"  case {row.get('case')}: {row.get('outcome')} collisions "
+                f"{row.get('collisions')} reroutes {row.get('reroutes')} fallbacks "
+                f"{row.get('fallbacks')} ({len(rows)}/{len(cases)})")
+            _write_csv(out / "results.csv", rows, planners)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    rows.sort(key=lambda r: r.get("case", -1))
+    _write_csv(out / "results.csv", rows, planners)
+    summary = summarise(rows, planners)
+    summary.update({"dem": str(dem_p), "runs": runs, "seed": seed,
+                    "wall_s": round(time.monotonic() - t0, 1)})
+    write_json_atomic(out / "summary.json", summary)
+    plot_campaign(out / "campaign.png", rows, planners, title=dem_p.name)
+    return summary
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]], planners: Sequence[str]) -> None:
+    cols = list(CSV_COLUMNS) + [f"offline_{p}_{k}" for p in planners
+                                for k in ("success", "clearance_m")]
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in cols})
+    os.replace(tmp, path)
+
+
+def summarise(rows: list[dict[str, Any]], planners: Sequence[str]) -> dict[str, Any]:
+    """Counts and rates over the campaign's rows."""
+    n = len(rows)
+    outcomes: dict[str, int] = {}
+    for r in rows:
+        outcomes[str(r.get("outcome"))] = outcomes.get(str(r.get("outcome")), 0) + 1
+    coll = sum(int(r.get("collisions") or 0) for r in rows)
+    lat = [float(r["latency_median_s"]) for r in rows
+           if isinstance(r.get("latency_median_s"), float) and
+           math.isfinite(r["latency_median_s"])]
+    clear = [float(r["min_clearance_m"]) for r in rows
+             if isinstance(r.get("min_clearance_m"), float) and
+             math.isfinite(r["min_clearance_m"])]
+    return {
+        "cases": n, "outcomes": outcomes,
+        "success_rate": round(outcomes.get("reached_goal", 0) / n, 4) if n else None,
+        "runs_with_collision": sum(1 for r in rows if int(r.get("collisions") or 0) > 0),
+        "collisions": coll,
+        "min_clearance_m": round(min(clear), 2) if clear else None,
+        "reroutes": sum(int(r.get("reroutes") or 0) for r in rows),
+        "layer_changes": sum(int(r.get("layer_changes") or 0) for r in rows),
+        "fallbacks": sum(int(r.get("fallbacks") or 0) for r in rows),
+        "decision_latency_median_s": round(float(np.median(lat)), 4) if lat else None,
+        "offline_success_rate": {p: round(sum(1 for r in rows if r.get(
+            f"offline_{p}_success") is True) / n, 4) if n else None for p in planners},
+    }
+
+
+def plot_campaign(path: Path, rows: list[dict[str, Any]], planners: Sequence[str], *,
+                  title: str) -> None:
+    """Outcomes of the loop-in runs, the offline success rates side by side, and the
+    minimum clearance distribution."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = summarise(rows, planners)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.5))
+    try:
+        oc = s["outcomes"]
+        axes[0].bar(list(oc), list(oc.values()), color="tab:blue")
+        axes[0].set_title("loop-in outcomes (SITL truth)")
+        axes[0].tick_params(axis="x", rotation=30)
+        names = ["loop-in (daemon)"] + [f"offline {p}" for p in planners]
+        rates = [s["success_rate"] or 0.0] + [s["offline_success_rate"][p] or 0.0
+                                             for p in planners]
+        axes[1].bar(names, rates, color=["tab:green"] + ["tab:gray"] * len(planners))
+        axes[1].set_ylim(0, 1)
+        axes[1].set_title("success rate")
+        axes[1].tick_params(axis="x", rotation=30)
+        clear = [float(r["min_clearance_m"]) for r in rows
+                 if isinstance(r.get("min_clearance_m"), float) and
+                 math.isfinite(r["min_clearance_m"])]
+        axes[2].hist(clear, bins=20, color="tab:orange")
+        axes[2].set_title("min clearance to hidden objects (m)")
+        fig.suptitle(f"campaign on {title}: {len(rows)} runs")
+        fig.tight_layout()
+        tmp = path.with_name(f".{path.name}.part.png")
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)

@@ -144,7 +144,8 @@ class DdrrtParams:
     use_sdr: bool = True
     sdr_window_cells: int = 2  # C_safe and the next cell (“the next two cells”)
     # Thin cells (ours): the window grows along the route until it holds this area (None:
-    # π(2R)², room for a turn-around; holonomic 0) and the budget is at least
+    # π(2R)², room for a turn-around; holonomic 0) and spans 4R in x (the slabs of a vertical
+    # decomposition can be narrower than a turn), and the budget is at least
     # `sdr_min_branches`; 0.0 / 1 reproduce the source exactly.
     sdr_min_window_area_m2: float | None = None
     sdr_min_branches: int = 20
@@ -343,8 +344,15 @@ class DDRRT:
             return node, ext, False
         ok, k = self._query_extension(run, node, ext)
         if not ok and k > 0 and self.params.keep_free_prefix:
-            prefix = self.steer.truncated(float(p[X]), float(p[Y]), float(p[PSI]), ext, k)
-            self._add(run, node, prefix)
+            # Stop 2R short of the blocked chord: a fixed-wing node nose-on to an obstacle
+            # closer than its turning diameter is a dead end (it cannot turn away).
+            n = self.steer.chord_count(ext.length_m, ext.curvature_per_m)
+            chord = ext.length_m / n
+            back = math.ceil(2.0 * (self.params.turn_radius_m or 0.0) / chord) if chord else 0
+            if k - back > 0:
+                prefix = self.steer.truncated(float(p[X]), float(p[Y]), float(p[PSI]), ext,
+                                              k - back)
+                self._add(run, node, prefix)
         return node, ext, ok
 
     def _add(self, run: _Run, node: int, ext: Extension, new_tree: bool = False) -> int:
@@ -432,22 +440,53 @@ class DDRRT:
             min_area = self.params.sdr_min_window_area_m2
             if min_area is None:
                 min_area = math.pi * (2.0 * (self.params.turn_radius_m or 0.0)) ** 2
-            while (end < len(run.route) and float(area[list(run.route[idx:end])].sum())
-                   < min_area):
+            geom = self.sta_map.cell_geom
+            min_width = 4.0 * (self.params.turn_radius_m or 0.0)
+
+            def small(cells: tuple[int, ...]) -> bool:
+                g = geom[list(cells)]
+                width = float(g[:, 1].max() - g[:, 0].min())  # XR max − XL min
+                return float(area[list(cells)].sum()) < min_area or width < min_width
+
+            while end < len(run.route) and small(run.route[idx:end]):
                 end += 1
             window = run.route[idx:end]
+            # Slivers (narrower than R/2) between wide cells cannot hold a new root that an
+            # aircraft reaches; Appendix A roots the next tree in the next wide cell instead.
+            min_cell = 0.5 * (self.params.turn_radius_m or 0.0)
+            if len(window) > 2 and min_cell > 0:
+                w = geom[list(window), 1] - geom[list(window), 0]
+                window = tuple(c for k, c in enumerate(window)
+                               if k in (0, len(window) - 1) or w[k] >= min_cell)
+            # Room behind (ours): when C_safe is narrower than 2R, the route cells just behind
+            # it join the region already reached, so the tree can back off and turn.
+            begin = idx
+            while (begin > 0 and min_width > 0 and float(
+                    geom[list(run.route[begin:idx + 1]), 1].max()
+                    - geom[list(run.route[begin:idx + 1]), 0].min()) < 0.5 * min_width):
+                begin -= 1
+            behind = run.route[begin:idx]
         else:
             nxt = run.route[min(run.route_pos + 1, len(run.route) - 1)]
             window = (cell, nxt) if cell >= 0 and cell != nxt else (nxt,)
+            behind = ()
         layer = self.sta_map.layers[run.layer]
         base = (self.params.total_samples if self.params.budget_base is BudgetBase.TOTAL
                 else self.params.total_samples - run.samples)
         radius = getattr(self.checker, "radius_m", None) if self.params.budget_disc_cap else None
         run.budget = compute_sdr_budget(self.sta_map.cell_area_m2, window, layer.free_area_m2,
                                         max(base, 1), radius)
-        if run.budget.branches < self.params.sdr_min_branches:
-            run.budget = replace(run.budget, branches=self.params.sdr_min_branches)
-        run.schedule = SdrSchedule(window, run.budget.branches)
+        # Ours: at least one seed per turning disc (π R²) of the window and at least
+        # `sdr_min_branches`, because B4's share of the whole layer shrinks with the map
+        # (0.7 % of 2000 seeds for two cells of a 263 km² canyon layer is 13 seeds).
+        r = self.params.turn_radius_m or 0.0
+        floor = max(self.params.sdr_min_branches,
+                    math.ceil(run.budget.window_area_m2 / (math.pi * r * r)) if r else 0)
+        floor = min(floor, max(1, self.params.total_samples - run.samples))
+        if run.budget.branches < floor:
+            run.budget = replace(run.budget, branches=floor)
+        run.schedule = SdrSchedule(tuple(behind) + tuple(window), run.budget.branches,
+                                   i_seq=len(behind))
         run.mode = Mode.SDR
         run.active_tree = int(run.forest.tree[run.last_safe_node])
         self._event(run, Event(EventKind.ENTER_SDR, run.samples,
@@ -483,8 +522,7 @@ class DDRRT:
             else:
                 self._mark_collision(run, node, ext, None)
         if not rooted:
-            cur = self.sta_map.cell_geom[sched.current_cell]  # type: ignore[union-attr]
-            x2 = np.array(map_one(u, v, cur, self.params.sampler))
+            x2 = self._sample_reached(run, sched, u, v)
             node, ext, ok = self._try_extend(run, x2, run.active_tree)
             if ok:
                 new_node = self._add(run, node, ext)
@@ -492,6 +530,20 @@ class DDRRT:
                 self._mark_collision(run, node, ext, None)
         run.schedule = sched.after_iteration(rooted)
         return new_node
+
+    def _sample_reached(self, run: _Run, sched: SdrSchedule, u: float, v: float) -> np.ndarray:
+        """Appendix A maps the seed into TC_current; with room-behind cells (ours) the region
+        reached — the window's cells up to TC_current — is sampled, area-weighted (the first
+        seed coordinate picks the cell and is rescaled, so one seed still gives one point)."""
+        assert self.sta_map is not None
+        cells = sched.window[: sched.i_seq + 1]
+        if len(cells) == 1:
+            return np.array(map_one(u, v, self.sta_map.cell_geom[cells[0]], self.params.sampler))
+        cum = np.cumsum(self.sta_map.cell_area_m2[list(cells)])
+        k = min(int(np.searchsorted(cum, u * cum[-1], side="right")), len(cells) - 1)
+        lo = cum[k - 1] if k > 0 else 0.0
+        u2 = min(max((u * cum[-1] - lo) / max(cum[k] - lo, 1e-12), 0.0), 1.0)
+        return np.array(map_one(u2, v, self.sta_map.cell_geom[cells[k]], self.params.sampler))
 
     def _after_breach(self, run: _Run) -> None:
         sched = run.schedule

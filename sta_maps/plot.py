@@ -76,9 +76,11 @@ def draw_layer(ax: Any, m: StaMap, layer: int, *, terrain: bool = True,
         g = m.cell_geom[sl]
         quads = np.stack([g[:, [0, 2]], g[:, [1, 4]], g[:, [1, 5]], g[:, [0, 3]],
                           g[:, [0, 2]]], axis=1)
-        ax.add_collection(LineCollection(quads, colors="#1f3a93", linewidths=0.5,
-                                         zorder=2))
         n = sl.stop - sl.start
+        dense = n > max_numbers
+        ax.add_collection(LineCollection(quads, colors="#1f3a93",
+                                         linewidths=0.12 if dense else 0.5,
+                                         alpha=0.5 if dense else 1.0, zorder=2))
         if numbers is None:
             numbers = n <= max_numbers
         if numbers:
@@ -97,9 +99,12 @@ def draw_layer(ax: Any, m: StaMap, layer: int, *, terrain: bool = True,
             cb = m.cell_centroid[pc[sel, 1]]
             lines = np.concatenate([np.stack([ca, pinch], axis=1),
                                     np.stack([pinch, cb], axis=1)])
-            ax.add_collection(LineCollection(lines, colors="#f39c12", linewidths=0.7,
-                                             zorder=3))
-            ax.plot(pinch[:, 0], pinch[:, 1], ".", color="#d35400", markersize=2, zorder=3)
+            dense = sl.stop - sl.start > max_numbers
+            ax.add_collection(LineCollection(lines, colors="#f39c12",
+                                             linewidths=0.25 if dense else 0.7, zorder=3))
+            if not dense:
+                ax.plot(pinch[:, 0], pinch[:, 1], ".", color="#d35400", markersize=2,
+                        zorder=3)
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     ax.set_aspect("equal")

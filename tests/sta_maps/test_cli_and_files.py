@@ -1,4 +1,4 @@
-"""The `.sta` file and the `strata map` / `strata demo` commands: bad input gives one clear
+"""The `.sta` file, the `strata map` commands and the map demo: bad input gives one clear
 line, a non-zero exit and no output file; corrupt, truncated, wrong-version, tampered and
 not-a-map files are refused naming the file and the problem; GeoJSON has exactly the
 properties issue 2 lists; plots and the demo produce their files."""
@@ -181,14 +181,15 @@ def test_save_is_atomic_and_overwrites(tmp_path: Path) -> None:
     assert [q.name for q in tmp_path.iterdir()] == ["m.sta"]
 
 
-def test_demo_writes_map_plot_geojson(tmp_path: Path, capsys: pytest.CaptureFixture[str]
-                                      ) -> None:
-    code, out, _ = run(["demo", "--out", str(tmp_path / "demo")], capsys)
-    assert code == 0
-    for name in ("jacksboro.sta", "map.png", "map.geojson"):
-        assert (tmp_path / "demo" / name).stat().st_size > 1000
-    m = sta_maps.load(tmp_path / "demo" / "jacksboro.sta")
-    assert len(m.layers) == 5 and "wrote" in out
+def test_map_demo_writes_map_plot_geojson(tmp_path: Path) -> None:
+    # The map half of `strata demo` (sta_maps.demo.run_demo; the command itself now flies).
+    from sta_maps.demo import run_demo
+
+    r = run_demo(tmp_path / "demo")
+    for p in (r.map_path, r.plot_path, r.geojson_path):
+        assert p.parent == tmp_path / "demo" and p.stat().st_size > 1000
+    m = sta_maps.load(r.map_path)
+    assert len(m.layers) == 5 and m.n_cells == r.sta_map.n_cells
 
 
 def test_bench_quick_json_runs(capsys: pytest.CaptureFixture[str]) -> None:

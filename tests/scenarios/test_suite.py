@@ -1,0 +1,48 @@
+"""The loop-in scenario suite (issue 7): every `tests/scenarios/*.toml` flown by the SITL and
+the daemon as separate processes over loopback MAVLink (`strata.loopin.run_scenario`), judged
+by the SITL's ground truth.
+
+Every run asserts the safety invariants — it ran (no crash, no hang: the runner's hard
+timeout), zero ground-truth collisions, and a flight that did not reach its goal declared a
+fallback — and then the scenario's own `[expect]` table. The SITL runs at `SPEEDUP`× real
+time so the suite fits CI.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from strata.loopin import Outcome, load_scenario, run_loaded
+
+pytestmark = pytest.mark.network
+
+HERE = Path(__file__).resolve().parent
+SCENARIOS = sorted(HERE.glob("*.toml"))
+SPEEDUP = 6.0
+NEEDS_DEM = {"narrow_canyon": "grand_canyon"}
+
+
+def test_the_suite_covers_issue_7() -> None:
+    names = {p.stem for p in SCENARIOS}
+    assert {"hidden_obstacle", "wall_layer_change", "head_on_intruder", "crossing_intruder",
+            "obstacle_on_waypoint", "narrow_canyon", "no_solution", "no_map"} <= names
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_scenario(path: Path, tmp_path: Path) -> None:
+    sc = load_scenario(path)
+    if path.stem in NEEDS_DEM and (sc.map.dem_path is None or not sc.map.dem_path.exists()):
+        pytest.skip(f"needs the shared {NEEDS_DEM[path.stem]} DEM")
+    res = run_loaded(sc, tmp_path / sc.name, speedup=SPEEDUP)
+    msg = f"{res.to_dict()}"
+    assert res.outcome not in (Outcome.CRASHED, Outcome.TIMEOUT, Outcome.SETUP_ERROR,
+                               Outcome.NO_ROUTE), msg
+    assert res.sitl_rc == 0, msg
+    assert res.collisions == 0, msg
+    if not res.reached_goal:
+        assert res.fallbacks >= 1, msg  # never silently lost: a declared fallback
+    assert (tmp_path / sc.name / "sitl" / "flight_summary.json").exists()
+    assert (tmp_path / sc.name / "daemon" / "decisions.jsonl").exists()
+    assert res.passed, msg

@@ -181,9 +181,14 @@ def academic_case(kind: str = "waypoint", radius_m: float = 50.0) -> Case:
                 (Unmapped(fp, 0.0, 2000.0),), radius_m, description=desc)
 
 
-def canyon_case(dem_path: str | Path, layer_m: tuple[float, float] = (1400.0, 1600.0),
-                radius_m: float = 30.0) -> Case:
-    """A Grand Canyon layer with an unmapped 300 m box on a waypoint mid-route."""
+def canyon_case(dem_path: str | Path, layer_m: tuple[float, float] = (1200.0, 1400.0),
+                radius_m: float = 30.0, airspeed_mps: float = 20.0,
+                turn_radius_m: float = 60.0, name: str = "canyon") -> Case:
+    """A Grand Canyon layer with an unmapped 300 m box half-way along the planned path.
+
+    Default: the layer inside the canyon (1200–1400 m AMSL, 71 km² free, corridors a few
+    hundred metres wide) flown at 20 m/s with R = 60 m (34° bank). `plateau_case` is the
+    open layer above (1400–1600 m) at R = 100 m."""
     import sta_maps
     from sta_maps.terrain import read_dem
 
@@ -196,11 +201,17 @@ def canyon_case(dem_path: str | Path, layer_m: tuple[float, float] = (1400.0, 16
     c = _point_along(wp, 0.5)
     fp = shapely.box(c[0] - 150, c[1] - 150, c[0] + 150, c[1] + 150)
     st = AircraftState(float(start[0]), float(start[1]), alt, _heading(start, wp[1]), 0.0)
-    return Case("canyon", m, 0, st, (goal[0], goal[1]), route, wp[1:],
-                (Unmapped(fp, 0.0, 5000.0),), radius_m, airspeed_mps=25.0,
-                turn_radius_m=100.0, goal_tol_m=50.0,
+    return Case(name, m, 0, st, (goal[0], goal[1]), route, wp[1:],
+                (Unmapped(fp, 0.0, 5000.0),), radius_m, airspeed_mps=airspeed_mps,
+                turn_radius_m=turn_radius_m, goal_tol_m=50.0,
                 description=f"Grand Canyon layer {layer_m[0]:.0f}–{layer_m[1]:.0f} m, "
                             "unmapped 300 m box half-way along the planned path")
+
+
+def plateau_case(dem_path: str | Path) -> Case:
+    """The open Grand Canyon layer 1400–1600 m AMSL (263 km² free) at 25 m/s, R = 100 m."""
+    return canyon_case(dem_path, (1400.0, 1600.0), airspeed_mps=25.0, turn_radius_m=100.0,
+                       name="canyon_plateau")
 
 
 def _point_along(wp: np.ndarray, frac: float) -> np.ndarray:

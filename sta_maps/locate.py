@@ -83,6 +83,13 @@ class CellLocator:
         s = len(xs) - 2 if x_m == xs[-1] else bisect_right(xs, x_m) - 1
         if s < 0 or s >= len(xs) - 1:
             return -1
+        c = self._search_point(ptr, cells, s, x_m, y_m)
+        if c < 0 and s > 0 and x_m == xs[s]:
+            c = self._search_point(ptr, cells, s - 1, x_m, y_m)
+        return c
+
+    def _search_point(self, ptr: list[int], cells: list[int], s: int, x_m: float,
+                      y_m: float) -> int:
         g = self._geom_rows
         first, lo, hi = ptr[s], ptr[s], ptr[s + 1]
         while lo < hi:
@@ -98,6 +105,31 @@ class CellLocator:
         xl, xr, _, ytl, _, ytr = g[c]
         yt = ytl + (ytr - ytl) * (x_m - xl) / (xr - xl)
         return c if y_m <= yt + 1e-9 * (1.0 + abs(y_m)) else -1
+
+    def _search(self, li: _LayerIndex, s: np.ndarray, xq: np.ndarray, yq: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Vectorised search of slab `s[i]` for point i: (found (n,) bool, cell (n,))."""
+        lo = li.slab_ptr[s].copy()
+        hi = li.slab_ptr[s + 1].copy()
+        g = self.geom
+        # Binary search: last cell in the slab whose bottom edge at xq is ≤ yq.
+        while True:
+            act = lo < hi
+            if not act.any():
+                break
+            mid = (lo + hi) // 2
+            gc = g[li.cells[np.minimum(mid, li.cells.size - 1)]]
+            yb = gc[:, 2] + (gc[:, 4] - gc[:, 2]) * (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
+            below = act & (yb <= yq)
+            lo = np.where(below, mid + 1, lo)
+            hi = np.where(act & ~below, mid, hi)
+        cand = lo - 1
+        ok = cand >= li.slab_ptr[s]
+        c = li.cells[np.where(ok, cand, 0)]
+        gc = g[c]
+        yt = gc[:, 3] + (gc[:, 5] - gc[:, 3]) * (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
+        ok &= yq <= yt + 1e-9 * (1.0 + np.abs(yq))
+        return ok, c
 
     def locate(self, xy: np.ndarray, layer: int) -> np.ndarray:
         """Global index of the cell of `layer` containing each point of `xy` (N, 2), or -1.
@@ -125,29 +157,13 @@ class CellLocator:
         q = np.flatnonzero(inside)
         s = s[q]
         xq, yq = x[q], y[q]
-        lo = li.slab_ptr[s].copy()
-        hi = li.slab_ptr[s + 1].copy()
-        g = self.geom
-        # Binary search: last cell in the slab whose bottom edge at xq is ≤ yq.
-        while True:
-            act = lo < hi
-            if not act.any():
-                break
-            mid = (lo + hi) // 2
-            c = li.cells[np.minimum(mid, li.cells.size - 1)]
-            gc = g[c]
-            yb = gc[:, 2] + (gc[:, 4] - gc[:, 2]) * (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
-            below = act & (yb <= yq)
-            lo = np.where(below, mid + 1, lo)
-            hi = np.where(act & ~below, mid, hi)
-        cand = lo - 1
-        ok = cand >= li.slab_ptr[s]
-        c = li.cells[np.where(ok, cand, 0)]
-        gc = g[c]
-        t = (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
-        yt = gc[:, 3] + (gc[:, 5] - gc[:, 3]) * t
-        tol = 1e-9 * (1.0 + np.abs(yq))
-        ok &= yq <= yt + tol
+        ok, c = self._search(li, s, xq, yq)
         out[q[ok]] = c[ok]
+        # A point on a slab boundary may lie on the right side of a cell of the slab before
+        # (closed cells): look there too when the slab it fell into has no cell for it.
+        again = np.flatnonzero(~ok & (s > 0) & (xq == xs[s]))
+        if again.size:
+            ok2, c2 = self._search(li, s[again] - 1, xq[again], yq[again])
+            out[q[again[ok2]]] = c2[ok2]
         return out
 

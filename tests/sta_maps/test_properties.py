@@ -140,7 +140,9 @@ def _check_map(geom: shapely.Geometry, radius: float, tol: float, join: str) -> 
     rng = np.random.default_rng(0)
     pts = rng.uniform([-10, -10], [W + 10, H + 10], (400, 2))
     if len(polys):
-        pts = np.concatenate([pts, m.cell_centroid])
+        # Centroids, and every cell corner (closed cells: corners are inside).
+        corners = g[:, [0, 2, 0, 3, 1, 4, 1, 5]].reshape(-1, 2)
+        pts = np.concatenate([pts, m.cell_centroid, corners])
     got_cell = m.locate(pts, 0)
     assert [m.locate_point(x, y, 0) for x, y in pts.tolist()] == got_cell.tolist()
     if len(polys):

@@ -33,6 +33,14 @@ class LayerQueries:
         self._planar = (hasattr(self.checker, "layer_segments_free")
                         and hasattr(self.checker, "layer_points_free")
                         and not self.time_indexed)
+        # The world's own layer at this altitude (a local map's layer 0 need not be the
+        # world's layer 0).
+        self._world_layer = self.layer
+        index = getattr(self.checker, "layer_index", None)
+        if index is not None:
+            k = int(np.asarray(index(np.array([self.alt_amsl_m])))[0])
+            if k >= 0:
+                self._world_layer = k
 
     @property
     def planar(self) -> bool:
@@ -45,7 +53,7 @@ class LayerQueries:
         self.point_checks += 1
         if self._planar:
             return bool(self.checker.layer_points_free(  # type: ignore[attr-defined]
-                np.array([[x_m, y_m]]), self.layer)[0])
+                np.array([[x_m, y_m]]), self._world_layer)[0])
         t = np.array([t_s]) if (self.time_indexed and t_s is not None) else None
         return bool(self.checker.points_free(np.array([[x_m, y_m, self.alt_amsl_m]]), t)[0])
 
@@ -60,7 +68,7 @@ class LayerQueries:
         self.motion_checks += 1
         if self._planar:
             ok = self.checker.layer_segments_free(  # type: ignore[attr-defined]
-                xy[:-1], xy[1:], self.layer)
+                xy[:-1], xy[1:], self._world_layer)
         else:
             z = np.full((xy.shape[0], 1), self.alt_amsl_m)
             xyz = np.hstack([xy, z])

@@ -18,6 +18,22 @@ from functools import cached_property
 import numpy as np
 
 
+def _side_y(gc: np.ndarray, x: np.ndarray, left: int, right: int) -> np.ndarray:
+    """Height at `x` of the edge from column `left` (at xl) to `right` (at xr), exact at the
+    ends (so a point on a corner compares equal to it)."""
+    xl, xr = gc[:, 0], gc[:, 1]
+    y = gc[:, left] + (gc[:, right] - gc[:, left]) * (x - xl) / (xr - xl)
+    return np.where(x == xr, gc[:, right], np.where(x == xl, gc[:, left], y))
+
+
+def _lerp(xl: float, xr: float, yl: float, yr: float, x: float) -> float:
+    if x == xr:
+        return yr
+    if x == xl:
+        return yl
+    return yl + (yr - yl) * (x - xl) / (xr - xl)
+
+
 @dataclass(frozen=True)
 class _LayerIndex:
     xs: np.ndarray          # (S+1,) slab boundaries
@@ -91,11 +107,12 @@ class CellLocator:
     def _search_point(self, ptr: list[int], cells: list[int], s: int, x_m: float,
                       y_m: float) -> int:
         g = self._geom_rows
+        tol = 1e-9 * (1.0 + abs(y_m))
         first, lo, hi = ptr[s], ptr[s], ptr[s + 1]
         while lo < hi:
             mid = (lo + hi) // 2
             xl, xr, ybl, _, ybr, _ = g[cells[mid]]
-            if ybl + (ybr - ybl) * (x_m - xl) / (xr - xl) <= y_m:
+            if _lerp(xl, xr, ybl, ybr, x_m) <= y_m + tol:
                 lo = mid + 1
             else:
                 hi = mid
@@ -103,8 +120,7 @@ class CellLocator:
             return -1
         c = cells[lo - 1]
         xl, xr, _, ytl, _, ytr = g[c]
-        yt = ytl + (ytr - ytl) * (x_m - xl) / (xr - xl)
-        return c if y_m <= yt + 1e-9 * (1.0 + abs(y_m)) else -1
+        return c if y_m <= _lerp(xl, xr, ytl, ytr, x_m) + tol else -1
 
     def _search(self, li: _LayerIndex, s: np.ndarray, xq: np.ndarray, yq: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +128,7 @@ class CellLocator:
         lo = li.slab_ptr[s].copy()
         hi = li.slab_ptr[s + 1].copy()
         g = self.geom
+        tol = 1e-9 * (1.0 + np.abs(yq))
         # Binary search: last cell in the slab whose bottom edge at xq is ≤ yq.
         while True:
             act = lo < hi
@@ -119,16 +136,13 @@ class CellLocator:
                 break
             mid = (lo + hi) // 2
             gc = g[li.cells[np.minimum(mid, li.cells.size - 1)]]
-            yb = gc[:, 2] + (gc[:, 4] - gc[:, 2]) * (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
-            below = act & (yb <= yq)
+            below = act & (_side_y(gc, xq, 2, 4) <= yq + tol)
             lo = np.where(below, mid + 1, lo)
             hi = np.where(act & ~below, mid, hi)
         cand = lo - 1
         ok = cand >= li.slab_ptr[s]
         c = li.cells[np.where(ok, cand, 0)]
-        gc = g[c]
-        yt = gc[:, 3] + (gc[:, 5] - gc[:, 3]) * (xq - gc[:, 0]) / (gc[:, 1] - gc[:, 0])
-        ok &= yq <= yt + 1e-9 * (1.0 + np.abs(yq))
+        ok &= yq <= _side_y(g[c], xq, 3, 5) + tol
         return ok, c
 
     def locate(self, xy: np.ndarray, layer: int) -> np.ndarray:

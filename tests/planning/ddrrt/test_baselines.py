@@ -1,0 +1,75 @@
+"""Baselines on the same interface: naive / goal-biased RRT and the OMPL adapter, counted
+through the same shared collision world; the independent flyability measure."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+
+from planning import experiments as ex
+from planning.baselines.common import flyable, menger_curvature, resample_polyline
+from planning.baselines.rrt import GoalBiasedRRT, RrtParams
+from planning.collision import CollisionWorld
+from planning.ddrrt import AircraftState, PlanProblem
+from planning.protocols import PlanStatus
+
+
+def test_menger_curvature_of_a_circle_and_of_a_corner() -> None:
+    t = np.linspace(0, math.pi, 200)
+    circle = np.column_stack([250 * np.cos(t), 250 * np.sin(t)])
+    assert np.allclose(menger_curvature(circle), 1 / 250, rtol=1e-6)
+    assert flyable(circle, 250.0) and not flyable(circle, 300.0)
+    corner = resample_polyline(np.array([[0.0, 0.0], [500.0, 0.0], [500.0, 500.0]]), 5.0)
+    assert not flyable(corner, 50.0)
+    assert flyable(corner, None)  # holonomic: anything goes
+
+
+def test_goal_bias_one_goes_straight_and_zero_is_naive() -> None:
+    dom = (0.0, 0.0, 1000.0, 1000.0)
+    world = CollisionWorld.from_layers(dom, [(0.0, 100.0, shapely.box(450, 0, 550, 100))], 5.0)
+    prob = PlanProblem(AircraftState(100.0, 500.0, 50.0), (900.0, 500.0),
+                       np.array([[900.0, 500.0]]))
+    straight = GoalBiasedRRT(world, dom, RrtParams(goal_bias=1.0, turn_radius_m=None,
+                                                   step_s=0.1, airspeed_mps=100.0,
+                                                   goal_tol_m=10.0, time_indexed=False),
+                             seed=0).solve(prob)
+    assert straight.success and straight.nodes == 1 + math.ceil((800 - 10) / 10)
+    assert straight.checks == straight.samples  # one motion query per seed
+    naive = GoalBiasedRRT(world, dom, RrtParams(goal_bias=0.0, turn_radius_m=None,
+                                                step_s=0.1, airspeed_mps=100.0,
+                                                total_samples=300, time_indexed=False),
+                          seed=0).solve(prob)
+    assert naive.planner == "rrt" and naive.samples == 300
+    again = GoalBiasedRRT(world, dom, RrtParams(goal_bias=0.0, turn_radius_m=None,
+                                                step_s=0.1, airspeed_mps=100.0,
+                                                total_samples=300, time_indexed=False),
+                          seed=0).solve(prob)
+    assert np.array_equal(naive.forest_xy, again.forest_xy)
+
+
+@pytest.mark.parametrize("kind", ["ompl_rrt", "ompl_rrtconnect"])
+def test_ompl_planners_use_the_shared_world_and_give_flyable_paths(kind: str) -> None:
+    case = ex.easy_case()
+    run, _ = ex.run_planner(case, kind, 1, lambda: 0.0)
+    assert run.status is PlanStatus.EXACT
+    check = ex.judge(case, run)
+    assert check.success and check.flyable and check.safe
+    assert 0 < run.checks <= 3 * case.total_samples
+
+
+def test_ompl_rejects_a_blocked_goal_at_once() -> None:
+    case = ex.easy_case()
+    from dataclasses import replace
+
+    bad = replace(case, goal_xy=(3000.0, 3000.0))  # inside a box
+    run, _ = ex.run_planner(bad, "ompl_rrtconnect", 0, lambda: 0.0)
+    assert run.status is PlanStatus.INVALID_GOAL and run.checks <= 2
+
+
+def test_side_switch_measure() -> None:
+    xy = np.array([[0, 1], [0, -1], [0, 1], [0, 2], [0, -2], [50, 50]], float)
+    sw, n = ex.side_switches(xy, None, (-10.0, 0.0), (10.0, 0.0), (0.0, 0.0), 5.0)
+    assert (sw, n) == (3, 5)

@@ -38,7 +38,7 @@ from sta_maps.terrain import Frame
 from strata.errors import InputFileError
 
 MAGIC = b"STRATA-STA"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 SUFFIX = ".sta"
 _U64 = struct.Struct("<Q")
 _DIGEST_LEN = 32
@@ -55,8 +55,8 @@ _ARRAYS: dict[str, tuple[str, tuple[int, ...]]] = {
     "portal_weight_m": ("float64", ()),
     "link_cells": ("int64", (2,)),
     "link_overlap_m2": ("float64", ()),
-    "link_overlap_wkb": ("uint8", ()),
-    "link_overlap_off": ("int64", ()),
+    "link_overlap_xy": ("float64", (2,)),
+    "link_overlap_ring": ("int64", ()),
     "obstacles_wkb": ("uint8", ()),
     "obstacles_off": ("int64", ()),
     "core_wkb": ("uint8", ()),
@@ -82,6 +82,14 @@ def _unpack_wkb(buf: np.ndarray, off: np.ndarray) -> np.ndarray:
     return shapely.from_wkb(blobs)
 
 
+def _unpack_rings(xy: np.ndarray, ring: np.ndarray, n: int, p: Path) -> np.ndarray:
+    if n == 0:
+        return np.empty(0, dtype=object)
+    if ring.size == 0 or ring[0] != 0 or ring[-1] != n - 1 or np.any(np.diff(ring) < 0):
+        raise _fail(p, "corrupt STA map (link overlap rings do not match the links)")
+    return shapely.polygons(shapely.linearrings(xy, indices=ring))
+
+
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
@@ -102,14 +110,21 @@ def to_bytes(m: StaMap) -> bytes:
     obst_wkb, obst_off = _pack_wkb(np.array([ly.obstacles for ly in m.layers], dtype=object))
     core_wkb, core_off = _pack_wkb(np.array([ly.obstacles_core for ly in m.layers],
                                             dtype=object))
-    link_wkb, link_off = _pack_wkb(m.link_overlap)
+    # Overlaps are convex polygons without holes: stored as ring coordinates, rebuilt with
+    # one vectorised call on load (much faster than tens of thousands of WKB blobs).
+    links = np.asarray(m.link_overlap, dtype=object)
+    if links.size:
+        link_xy, link_ring = shapely.get_coordinates(shapely.get_exterior_ring(links),
+                                                     return_index=True)
+    else:
+        link_xy, link_ring = np.zeros((0, 2)), np.zeros(0, np.int64)
     arrays = {
         "cell_geom": m.cell_geom, "cell_layer": m.cell_layer,
         "layer_cell_start": m.layer_cell_start, "cell_centroid": m.cell_centroid,
         "cell_area_m2": m.cell_area_m2, "portal_cells": m.portal_cells,
         "portal_seg": m.portal_seg, "portal_weight_m": m.portal_weight_m,
         "link_cells": m.link_cells, "link_overlap_m2": m.link_overlap_m2,
-        "link_overlap_wkb": link_wkb, "link_overlap_off": link_off,
+        "link_overlap_xy": link_xy, "link_overlap_ring": link_ring,
         "obstacles_wkb": obst_wkb, "obstacles_off": obst_off,
         "core_wkb": core_wkb, "core_off": core_off,
     }
@@ -236,7 +251,8 @@ def from_bytes(data: bytes, p: Path) -> StaMap:
         layer_meta = header["layers"]
         obst = _unpack_wkb(arrays["obstacles_wkb"], arrays["obstacles_off"])
         core = _unpack_wkb(arrays["core_wkb"], arrays["core_off"])
-        links = _unpack_wkb(arrays["link_overlap_wkb"], arrays["link_overlap_off"])
+        links = _unpack_rings(arrays["link_overlap_xy"], arrays["link_overlap_ring"],
+                              arrays["link_cells"].shape[0], p)
         layers = tuple(
             Layer(index=int(d["index"]), z_lo_m=float(d["z_lo_m"]), z_hi_m=float(d["z_hi_m"]),
                   obstacles=obst[i], obstacles_core=core[i],

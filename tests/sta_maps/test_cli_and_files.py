@@ -52,7 +52,8 @@ def test_build_info_export_plot(sample_map: Path, tmp_path: Path,
     code, _, _ = run(["map", "export", str(sample_map), "--geojson", str(gj)], capsys)
     assert code == 0
     doc = json.loads(gj.read_text())
-    assert doc["type"] == "FeatureCollection" and doc["strata"]["format_version"] == 1
+    assert doc["type"] == "FeatureCollection"
+    assert doc["strata"]["format_version"] == io.FORMAT_VERSION
     props = {
         "cell": {"kind", "layer", "id", "z_lo", "z_hi", "area_m2"},
         "obstacle": {"kind", "layer", "z_lo", "z_hi"},
@@ -157,7 +158,7 @@ def test_sta_file_refuses_damage(tmp_path: Path) -> None:
         "truncated": data[: len(data) // 2],
         "truncated ": data[:14],
         "integrity check failed": data[:-40] + bytes([data[-40] ^ 0xFF]) + data[-39:],
-        "unsupported STA format version 2": _rewrite_header(data, {"format_version": 2}),
+        "unsupported STA format version 99": _rewrite_header(data, {"format_version": 99}),
         "integrity check failed ": _rewrite_header(data, {"domain_m": [0, 0, 1, 1]}),
         "trailing bytes": data + b"\0",
     }

@@ -136,12 +136,7 @@ def plot_flight(out_png: Path, sta_map: Any, layer: int, run_dir: Path, title: s
             ax.plot(tx[0], ty[0], "g^", ms=9, label="start")
         ax.plot(mx[-1], my[-1], "r*", ms=14, label="goal")
         _draw_hidden(ax, run_dir, fr)
-        ups = [r for r in read_jsonl(run_dir / "daemon" / "decisions.jsonl")
-               if r.get("kind") == "upload" and r.get("result") == "accepted"]
-        if ups and len(track["lat_deg"]):
-            # where the aircraft was when each revision was verified (daemon clock → the
-            # track's time by the first upload's order along the flight)
-            ax.plot([], [], " ", label=f"{len(ups)} reroute(s) uploaded")
+        _draw_zenoh(ax, run_dir / "zenoh.jsonl", fr)
         ax.set_title(title, fontsize=10)
         ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
         ax.set_xlabel("x east (m)")
@@ -149,9 +144,10 @@ def plot_flight(out_png: Path, sta_map: Any, layer: int, run_dir: Path, title: s
         if len(track["lat_deg"]):
             allx = np.concatenate([tx, mx])
             ally = np.concatenate([ty, my])
-            pad = 800.0
-            ax.set_xlim(allx.min() - pad, allx.max() + pad)
-            ax.set_ylim(ally.min() - pad, ally.max() + pad)
+            cx, cy = 0.5 * (allx.min() + allx.max()), 0.5 * (ally.min() + ally.max())
+            half = 0.5 * max(allx.max() - allx.min(), ally.max() - ally.min()) + 800.0
+            ax.set_xlim(cx - half, cx + half)
+            ax.set_ylim(cy - half, cy + half)
         tmp = out_png.with_name(f".{out_png.name}.part.png")
         fig.savefig(tmp, dpi=110, bbox_inches="tight")
         import os
@@ -160,6 +156,28 @@ def plot_flight(out_png: Path, sta_map: Any, layer: int, run_dir: Path, title: s
     finally:
         plt.close(fig)
     return out_png
+
+
+def _draw_zenoh(ax: Any, path: Path, fr: Any) -> None:
+    """The DDRRT trees (map frame) and every verified revised route the daemon published."""
+    from matplotlib.collections import LineCollection
+
+    recs = read_jsonl(path)
+    trees = [r["value"] for r in recs if str(r.get("key", "")).endswith("/planner/tree")]
+    routes = [r["value"] for r in recs if str(r.get("key", "")).endswith("/route/active")]
+    for k, tr in enumerate(trees):
+        segs = [[(a[0], a[1]), (b[0], b[1])] for a, b in tr.get("edges", [])]
+        if segs:
+            ax.add_collection(LineCollection(segs, colors="yellow", linewidths=0.6,
+                                             alpha=0.8, zorder=4,
+                                             label="DDRRT tree" if k == 0 else None))
+    for k, rt in enumerate(routes[1:]):  # the first is the mission as read at start-up
+        pts = [(it["lon_deg"], it["lat_deg"]) for it in rt.get("items", [])[1:]
+               if it.get("command") == 16]
+        if len(pts) >= 2:
+            x, y = fr.from_lonlat(np.array([p[0] for p in pts]), np.array([p[1] for p in pts]))
+            ax.plot(x, y, "-", color="cyan", lw=1.2, alpha=0.9, zorder=4,
+                    label="revised mission (verified)" if k == 0 else None)
 
 
 def _draw_hidden(ax: Any, run_dir: Path, fr: Any) -> None:
@@ -175,13 +193,14 @@ def _draw_hidden(ax: Any, run_dir: Path, fr: Any) -> None:
     home = sitl.get("home", {})
     if "lat_deg" not in home:
         return
-    hx, hy = fr.from_lonlat(home["lon_deg"], home["lat_deg"])
+    from strata.loopin.runner import SitlFrame
+
+    sf = SitlFrame(home["lat_deg"], home["lon_deg"])
     for i, ob in enumerate(sitl.get("obstacle", [])):
         if "center_offset_m" in ob:
-            # the SITL frame is azimuthal equidistant at home: offsets are true east/north
-            # metres; the map frame is UTM (grid convergence < 2° here, ignored in a plot)
-            cx = float(hx) + ob["center_offset_m"][0]
-            cy = float(hy) + ob["center_offset_m"][1]
+            # SITL offsets (azimuthal equidistant at home) → lat/lon → the map's UTM frame
+            lat, lon = sf.to_latlon(*ob["center_offset_m"])
+            cx, cy = (float(v) for v in fr.from_lonlat(lon, lat))
             ax.add_patch(Circle((cx, cy), float(ob.get("radius_m", 30.0)), color="red",
                                 zorder=5, label="hidden obstacle" if i == 0 else None))
 
@@ -242,7 +261,7 @@ def run_flight_demo(out_dir: str | Path, *, dem: str | None = None, crs: str | N
     sc = load_scenario(scen)
     say(f"flying: SITL ({speedup:g}x real time) and the daemon, separate processes over "
         "loopback MAVLink; a mast the map does not know stands on the route")
-    res = run_loaded(sc, out / "run", progress=lambda s: say(f"  {s}"))
+    res = run_loaded(sc, out / "run", progress=lambda s: say(f"  {s}"), record_zenoh=True)
     run_dir = out / "run"
     for src, dst in ((run_dir / "sitl" / "flight.tlog", out / "flight.tlog"),
                      (run_dir / "daemon" / "decisions.jsonl", out / "decisions.jsonl")):

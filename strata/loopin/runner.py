@@ -239,6 +239,11 @@ class SitlFrame:
 
         proj = f"+proj=aeqd +lat_0={lat_deg} +lon_0={lon_deg} +datum=WGS84 +units=m"
         self._fwd = Transformer.from_crs("EPSG:4326", proj, always_xy=True)
+        self._inv = Transformer.from_crs(proj, "EPSG:4326", always_xy=True)
+
+    def to_latlon(self, x_m: float, y_m: float) -> tuple[float, float]:
+        lon, lat = self._inv.transform(x_m, y_m)
+        return float(lat), float(lon)
 
     def from_latlon(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         x, y = self._fwd.transform(lon_deg, lat_deg)
@@ -430,6 +435,54 @@ class GoalMonitor:
             self._conn.close()
 
 
+class ZenohRecorder:
+    """A zenoh peer connected to the daemon's listen endpoint on 127.0.0.1, writing every
+    sample under strata/<vehicle>/** to a JSON-lines file (the active route after each
+    verified revision, the DDRRT trees, decisions) for the plots."""
+
+    def __init__(self, port: int, vehicle: str, path: Path) -> None:
+        import threading
+
+        import zenoh
+
+        cfg = zenoh.Config()
+        cfg.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        cfg.insert_json5("listen/endpoints", "[]")
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        self._lock = threading.Lock()
+        self._f = path.open("w", encoding="utf-8")
+        self._session = zenoh.open(cfg)
+        self._sub = self._session.declare_subscriber(f"strata/{vehicle}/**", self._on)
+
+    def _on(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        if key.endswith("/vehicle/state") or key.endswith("/supervisor/state"):
+            return
+        try:
+            value = json.loads(sample.payload.to_bytes())
+        except (ValueError, UnicodeDecodeError):
+            return
+        with self._lock:
+            if not self._f.closed:
+                self._f.write(json.dumps({"key": key, "t": time.monotonic(), "value": value})
+                              + "\n")
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._sub.undeclare()
+        with contextlib.suppress(Exception):
+            self._session.close()
+        with self._lock:
+            self._f.close()
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 # ---------------------------------------------------------------- verdict
 
 
@@ -573,7 +626,8 @@ def _empty(sc: LoopinScenario, outcome: Outcome, out: Path, detail: str, wall_s:
 
 def run_loaded(sc: LoopinScenario, out_dir: str | Path, *, speedup: float | None = None,
                timeout_s: float | None = None,
-               progress: Callable[[str], None] | None = None) -> Result:
+               progress: Callable[[str], None] | None = None,
+               record_zenoh: bool = False) -> Result:
     """Fly a loaded scenario; never raises for a failed flight (the Result says why)."""
     say = progress or (lambda s: None)
     out = Path(out_dir).resolve()  # the children run in the repository folder
@@ -595,13 +649,13 @@ def run_loaded(sc: LoopinScenario, out_dir: str | Path, *, speedup: float | None
         f"{len(prep.mission.xyz) - 1} waypoints, {prep.mission.length_m / 1000:.2f} km on "
         f"layer {prep.mission.layer}")
     res = fly(prep, out, speedup=speedup or sc.speedup, timeout_s=timeout_s or sc.timeout_s,
-              say=say, t0=t0)
+              say=say, t0=t0, record_zenoh=record_zenoh)
     write_json_atomic(out / "result.json", res.to_dict())
     return res
 
 
 def fly(prep: Prepared, out: Path, *, speedup: float, timeout_s: float,
-        say: Callable[[str], None], t0: float) -> Result:
+        say: Callable[[str], None], t0: float, record_zenoh: bool = False) -> Result:
     """Start the SITL and the daemon, wait, stop them, judge."""
     sc = prep.scenario
     sitl_port = free_udp_port()
@@ -613,6 +667,7 @@ def fly(prep: Prepared, out: Path, *, speedup: float, timeout_s: float,
     daemon_port = sitl_port
     children: list[Child] = []
     monitor = None
+    recorder: ZenohRecorder | None = None
     detail = ""
     outcome_override: Outcome | None = None
     try:
@@ -634,10 +689,25 @@ def fly(prep: Prepared, out: Path, *, speedup: float, timeout_s: float,
                       "--airspeed", f"{r.airspeed_mps:g}", "--turn-radius", f"{turn_r:.1f}"]
         if sc.stock_planner:
             daemon_cmd.append("--stock")
+        zport = free_tcp_port() if record_zenoh else None
+        if zport is None:
+            daemon_cmd.append("--no-zenoh")
+        else:
+            daemon_toml = prep.daemon_toml.read_text() + (
+                f'\n[zenoh]\nenabled = true\nlisten = ["tcp/127.0.0.1:{zport}"]\n'
+                'multicast_scouting = false\npublish_hz = 2.0\n')
+            write_text_atomic(prep.daemon_toml, daemon_toml)
         if not sc.map.none:
             daemon_cmd += ["--map", str(prep.map_path)]
         daemon = Child(daemon_cmd, out / "daemon_proc")
         children.append(daemon)
+        if zport is not None:
+            t_z = time.monotonic() + 10.0
+            while recorder is None and time.monotonic() < t_z and daemon.poll() is None:
+                try:
+                    recorder = ZenohRecorder(zport, "loopin", out / "zenoh.jsonl")
+                except Exception:  # the daemon's listener is not up yet
+                    time.sleep(0.3)
         goal = prep.mission.latlon[-1]
         monitor = GoalMonitor(sitl_port, (float(goal[0]), float(goal[1])), sc.goal_radius_m)
         t_end = time.monotonic() + min(timeout_s, wall_budget + 30.0)
@@ -675,6 +745,8 @@ def fly(prep: Prepared, out: Path, *, speedup: float, timeout_s: float,
         if monitor is not None:
             monitor.close()
         rcs = [c.stop() for c in children]
+        if recorder is not None:
+            recorder.close()
         if proxy is not None:
             proxy.stop()
     sitl_rc = rcs[0] if rcs else None

@@ -492,7 +492,8 @@ def _figure() -> Any:
 
 def fig34(out: Path, seed: int, clock: Clock) -> dict[str, Any]:
     """Figure 34: the naive RRT with simulation-time-bounded vs free extension, same seeds
-    (a holonomic sphere of 5 m, one rectangle, 1 km world; V·Δt = 10 m)."""
+    (a holonomic sphere of 5 m, one rectangle, 1 km world, a 50 m goal circle; V·Δt =
+    10 m)."""
     from planning.baselines.rrt import GoalBiasedRRT, RrtParams
     from planning.collision import CollisionWorld
 
@@ -507,7 +508,7 @@ def fig34(out: Path, seed: int, clock: Clock) -> dict[str, Any]:
                                  strict=True):
         world = CollisionWorld.from_layers(dom, [(300.0, 600.0, rect)], 5.0)
         params = RrtParams(total_samples=5000, goal_bias=0.0, airspeed_mps=100.0,
-                           step_s=step, turn_radius_m=None, goal_tol_m=10.0,
+                           step_s=step, turn_radius_m=None, goal_tol_m=50.0,
                            time_indexed=False)
         t0 = clock()
         run = GoalBiasedRRT(world, dom, params, seed=seed).solve(prob)

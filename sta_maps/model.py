@@ -203,6 +203,17 @@ class StaMap:
         g = self.cell_geom if layer is None else self.cell_geom[self.layer_cells(layer)]
         return trapezoid_polygons(g)
 
+    @property
+    def cell_width_m(self) -> np.ndarray:
+        """(N,) width xr − xl of every cell, metres."""
+        return self.cell_geom[:, XR] - self.cell_geom[:, XL]
+
+    def thin_cells(self, min_width_m: float | None = None) -> np.ndarray:
+        """(N,) bool: cells narrower than `min_width_m` (default the build's thin width,
+        2 × radius): slivers a planner may want to skip or merge across."""
+        w = self.stats.get("thin_width_m", 2.0 * float(self.params.get("radius_m", 0.0)))
+        return self.cell_width_m < (float(w) if min_width_m is None else min_width_m)
+
     def neighbours(self, cell: int) -> np.ndarray:
         """Global indices of the cells sharing a portal with global cell `cell`."""
         pc = self.portal_cells

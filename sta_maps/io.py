@@ -82,6 +82,24 @@ def _unpack_wkb(buf: np.ndarray, off: np.ndarray) -> np.ndarray:
     return shapely.from_wkb(blobs)
 
 
+def _check_consistency(a: dict[str, np.ndarray], n: int, p: Path) -> None:
+    """Row counts agree and every cell index is in range (a re-hashed but inconsistent file
+    is refused here rather than failing later inside a planner)."""
+    m_, k_ = a["portal_cells"].shape[0], a["link_cells"].shape[0]
+    rows = {"cell_centroid": n, "cell_area_m2": n, "portal_seg": m_, "portal_weight_m": m_,
+            "link_overlap_m2": k_}
+    for name, want in rows.items():
+        if a[name].shape[0] != want:
+            raise _fail(p, f"corrupt STA map ({name} has {a[name].shape[0]} rows, "
+                           f"expected {want})")
+    for name in ("portal_cells", "link_cells"):
+        idx = a[name]
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise _fail(p, f"corrupt STA map ({name} refers to a cell that does not exist)")
+    if not np.all(np.isfinite(a["cell_geom"])):
+        raise _fail(p, "corrupt STA map (non-finite cell coordinates)")
+
+
 def _unpack_rings(xy: np.ndarray, ring: np.ndarray, n: int, p: Path) -> np.ndarray:
     if n == 0:
         return np.empty(0, dtype=object)
@@ -263,6 +281,7 @@ def from_bytes(data: bytes, p: Path) -> StaMap:
         if (starts.shape[0] != len(layers) + 1 or starts[0] != 0 or starts[-1] != n
                 or arrays["cell_layer"].shape[0] != n):
             raise _fail(p, "corrupt STA map (cell/layer counts disagree)")
+        _check_consistency(arrays, n, p)
         dom = tuple(float(v) for v in header["domain_m"])
         preview = None
         pm = header.get("terrain_preview")

@@ -5,6 +5,7 @@ properties issue 2 lists; plots and the demo produce their files."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import struct
 from pathlib import Path
@@ -204,3 +205,16 @@ def test_bench_quick_json_runs(capsys: pytest.CaptureFixture[str]) -> None:
                                   "decompose", "graph", "write"}
     assert r["load"]["map_cells"] >= 10_000
     assert r["locate"]["batched_queries_per_s"] > 0
+
+
+def test_rehashed_inconsistent_file_is_refused(tmp_path: Path) -> None:
+    # A file whose digest was recomputed after editing an array is still checked.
+    import hashlib
+
+    m = academic_world()
+    bad = dataclasses.replace(m, portal_cells=m.portal_cells + 100)
+    blob = io.to_bytes(bad)
+    p = tmp_path / "bad.sta"
+    p.write_bytes(blob[:-32] + hashlib.sha256(blob[:-32]).digest())
+    with pytest.raises(InputFileError, match="does not exist"):
+        io.load(p)

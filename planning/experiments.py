@@ -657,7 +657,7 @@ def fig41(out: Path, seed: int, runs: int, clock: Clock) -> dict[str, Any]:
                                  corruption=policy, random_region=RandomRegion.DOMAIN,
                                  use_sdr=False, time_indexed=False)
             res = DDRRT(None, world, params, seed=seed + k).solve(
-                replace(c.problem(), route_cells=()), never_stop)
+                replace(c.problem(), route_cells=(), domain=c.sta_map.domain), never_stop)
             ok = res.status is PlanStatus.EXACT
             fails += not ok
             if ok:

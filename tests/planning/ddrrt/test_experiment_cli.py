@@ -37,3 +37,12 @@ def test_bad_arguments_are_one_line_errors(tmp_path: Path) -> None:
                    "--out", str(tmp_path))
     assert proc.returncode != 0 and "nope.tif" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_fig41_counts_failures_per_policy(tmp_path: Path) -> None:
+    proc = _strata("experiment", "fig41", "--runs", "2", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    text = (tmp_path / "fig41.md").read_text()
+    for label in ("no obstacle", "keep goal", "skip waypoint"):
+        assert label in text
+    assert (tmp_path / "fig41.png").exists()

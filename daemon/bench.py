@@ -2,7 +2,12 @@
 
 Measured, never asserted:
 
-1. "detect → revised mission uploaded and verified": a 30-item mission flown by the SITL
+0. "detect → revised mission uploaded and verified", end to end: an obstacle contact
+   published on zenoh on the next leg of the 30-item mission the SITL flies; the whole
+   daemon detects it (monitor at 10 Hz), plans with the real DDRRT on a one-layer polygon
+   STA map, uploads through the guarded sequence and verifies by read-back. Timed from the
+   zenoh put to the verified read-back.
+1. the revision alone: a 30-item mission flown by the SITL
    (`sitl.simple_core.SimpleCore` behind `sitl.mavlink_server.MavlinkServer`, a separate
    process, real UDP on 127.0.0.1); the daemon's `MissionRevision` replaces the tail after
    the current item through the guarded sequence and reads it back. Reported: median / p90
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import math
 import os
 import queue
@@ -257,6 +263,138 @@ def _reset(link: Any, pump: Any, mission: tuple[Any, ...], items: int) -> tuple[
     rev.start()
     pump(rev, 30)
     return rev.report.mission if rev.report and rev.report.mission else mission
+
+
+def bench_map(*, fine: bool = True, seed: int = 1) -> Any:
+    """The benchmark's STA map around the SITL's route, one layer 550–750 m AMSL.
+
+    fine: ~5,000 random small boxes (20–60 m) on a 120 m grid, leaving a 1 km corridor
+    along the route: about 10,000 cells (the issue's RSS case); else two hills (7 cells).
+    """
+    import numpy as np
+    import shapely
+
+    from sta_maps.builder import build_from_polygons
+    from sta_maps.terrain import Frame
+
+    if fine:
+        rng = np.random.default_rng(seed)
+        boxes = []
+        for x in np.arange(-2900.0, 2900.0, 120.0):
+            if abs(x) < 500.0:
+                continue
+            for y in np.arange(-900.0, 13900.0, 120.0):
+                dx, dy = rng.uniform(20.0, 60.0, 2)
+                boxes.append(shapely.box(x, y, x + dx, y + dy))
+        obstacles = shapely.union_all(boxes)
+        domain = (-3000.0, -1000.0, 3000.0, 14000.0)
+        radius_m = 10.0
+    else:
+        obstacles = shapely.union_all([shapely.box(800, 2000, 1500, 3000),
+                                       shapely.box(-1600, 5000, -700, 6500)])
+        domain = (-2000.0, -1000.0, 2000.0, 14000.0)
+        radius_m = 50.0
+    return build_from_polygons(domain, [(550.0, 750.0, obstacles)], radius_m,
+                               Frame.at(HOME[0], HOME[1]))
+
+
+def _contact_spot(d: Any) -> tuple[float, float, float] | None:
+    """Middle of the first leg ahead whose start is at least 400 m from the aircraft."""
+    import numpy as np
+
+    pose = d._pose()
+    route = d._route_local()
+    if pose is None or not route:
+        return None
+    here = np.array([pose.x_m, pose.y_m])
+    pts = [np.asarray(p) for p in route]
+    for a, b in itertools.pairwise(pts):
+        if np.linalg.norm(a[:2] - here) >= 400.0 and np.linalg.norm(b[:2] - a[:2]) > 100.0:
+            mid = 0.5 * (a + b)
+            return float(mid[0]), float(mid[1]), float(mid[2])
+    return None
+
+
+def detect_latency(repeats: int = 10, sta_map: Any = None) -> dict[str, Any]:
+    """Contact published on zenoh → threat → DDRRT → revision verified, through the whole
+    daemon (contact monitor at 10 Hz, planner thread, guarded revision, read-back)."""
+    import json
+    import tempfile
+    from dataclasses import replace
+
+    import zenoh
+
+    from daemon.app import Daemon
+    from daemon.config import DaemonConfig, LogsConfig, MavlinkConfig, ZenohConfig
+    from daemon.planner_adapter import DdrrtPort
+    from daemon.supervisor import Phase
+
+    sta_map = sta_map if sta_map is not None else bench_map()
+    times: list[float] = []
+    plan_s: list[float] = []
+    results: dict[str, int] = {}
+    with tempfile.TemporaryDirectory() as tmp, SitlProcess(duration_s=300) as sitl:
+        tmp = os.environ.get("STRATA_BENCH_LOG_DIR", tmp)  # keep the logs if asked
+        zport = free_udp_port()
+        cfg = replace(DaemonConfig(), vehicle="bench", mavlink=MavlinkConfig(
+            connect=sitl.connect), logs=LogsConfig(dir=tmp),
+            zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{zport}",)))
+        d = Daemon(cfg, planner=DdrrtPort(sta_map, r_safe_m=cfg.supervisor.r_safe_m),
+                   sta_map=sta_map)
+        done = threading.Event()
+        outcome: list[str] = []
+
+        def on_upload(result: Any, elapsed_s: float) -> None:
+            outcome.append(result.value)
+            done.set()
+
+        d.on_upload = on_upload
+        stop = threading.Event()
+        th = threading.Thread(target=d.run, args=(stop,), name="bench-daemon")
+        th.start()
+        zc = zenoh.Config()
+        zc.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{zport}"]))
+        zc.insert_json5("listen/endpoints", "[]")
+        zc.insert_json5("scouting/multicast/enabled", "false")
+        z = zenoh.open(zc)
+        try:
+            t_end = time.monotonic() + 15
+            while (d.mission is None or d._pose() is None) and time.monotonic() < t_end:
+                time.sleep(0.05)
+            for k in range(repeats):
+                t_end = time.monotonic() + 20
+                while d.state.phase is not Phase.NOMINAL and time.monotonic() < t_end:
+                    time.sleep(0.05)
+                time.sleep(1.0)  # let the aircraft settle on the revised legs
+                spot = _contact_spot(d)
+                if spot is None:
+                    break
+                x, y, alt = spot
+                done.clear()
+                outcome.clear()
+                runs0 = d._worker.runs
+                t0 = time.perf_counter()
+                z.put(f"strata/bench/contacts/in/k{k}", json.dumps(
+                    {"kind": "obstacle", "x_m": x, "y_m": y, "alt_amsl_m": alt}).encode())
+                if not done.wait(15.0):
+                    results["no_upload"] = results.get("no_upload", 0) + 1
+                    continue
+                dt = time.perf_counter() - t0
+                name = outcome[0] if outcome else "unknown"
+                results[name] = results.get(name, 0) + 1
+                if name == "accepted":
+                    times.append(dt)
+                res = getattr(d._planner_port, "last_result", None)
+                if res is not None and d._worker.runs > runs0 and res.decision_s is not None:
+                    plan_s.append(res.decision_s)
+        finally:
+            z.close()
+            stop.set()
+            th.join(5.0)
+    return {"repeats": repeats, "results": results, "map_cells": sta_map.n_cells,
+            "median_ms": 1e3 * _percentile(times, 50), "p90_ms": 1e3 * _percentile(times, 90),
+            "max_ms": 1e3 * max(times) if times else math.nan,
+            "planner_decision_median_ms": 1e3 * _percentile(plan_s, 50)}
 
 
 def _rss_mb() -> float:

@@ -74,6 +74,11 @@ class DdrrtPort:
         self.sta_map = sta_map
         self._world_factory: Callable[[], Any] = lambda: CollisionWorld.from_map(sta_map)
         self._router = MapRouter(sta_map)
+        # build the lazy indexes now (cell locator, portal graphs: ~0.1–0.3 s on a
+        # 10,000-cell map) so the first threat does not pay for them
+        for la in range(sta_map.n_layers):
+            self._router.graph(la)
+            sta_map.locate(np.zeros((1, 2)), la)
         self._params = params if params is not None else DdrrtParams()
         self._r_safe_m = r_safe_m
         self._clearance_m = obstacle_clearance_m

@@ -241,13 +241,15 @@ class SupervisorState:
     may_command: bool = False
     held: tuple[Action, ...] = field(default=())  # commands waiting for fresh telemetry
     transitions: int = 0
+    fell_back: bool = False  # FALLBACK was commanded since the last NOMINAL
 
 
 def _go(state: SupervisorState, to: Phase, now_s: float, reason: str,
         actions: list[Action]) -> SupervisorState:
     actions.append(Transition(now_s, state.phase, to, reason))
     return replace(state, phase=to, entered_s=now_s, reason=reason,
-                   transitions=state.transitions + 1)
+                   transitions=state.transitions + 1,
+                   fell_back=state.fell_back and to is not Phase.NOMINAL)
 
 
 def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reason: str,
@@ -255,7 +257,7 @@ def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reaso
     if state.phase in PLANNING_PHASES:
         actions.append(CancelPlan(state.plan_id))
     actions.append(CommandFallback(cfg.fallback, cfg.climb_m))
-    return _go(state, Phase.FALLBACK, now_s, reason, actions)
+    return _go(replace(state, fell_back=True), Phase.FALLBACK, now_s, reason, actions)
 
 
 def _plan(state: SupervisorState, now_s: float, reason: str,
@@ -305,6 +307,8 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
     elif isinstance(event, UploadFinished):
         if phase is Phase.UPLOAD:
             if event.outcome is UploadOutcome.ACCEPTED:
+                if state.fell_back:  # the autopilot is loitering/climbing/RTL: back to AUTO
+                    actions.append(ResumeMission())
                 state = _go(state, Phase.RESUME, now, "revised mission verified", actions)
             else:
                 state = _fallback(state, cfg, now, f"upload {event.outcome.value}: "

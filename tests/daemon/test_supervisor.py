@@ -129,3 +129,16 @@ def test_a_held_command_no_longer_wanted_is_dropped() -> None:
 def test_config_rejects_non_positive_timeouts() -> None:
     with pytest.raises(ValueError, match="sdr_timeout_s"):
         SupervisorConfig(sdr_timeout_s=0)
+
+
+def test_a_revision_after_a_fallback_switches_back_to_auto() -> None:
+    d = PlannerDecision(2, DecisionKind.REROUTE, ((1.0, 2.0, 3.0),))
+    state, _ = run([ThreatDetected(0.0, "x"),
+                    PlannerDecided(0.1, PlannerDecision(1, DecisionKind.NO_SOLUTION)),
+                    Tick(CFG.fallback_hold_s + 1)], ready())
+    assert state.phase is Phase.THREAT and state.fell_back
+    state, actions = run([PlannerDecided(20.0, d), UploadFinished(20.5, UploadOutcome.ACCEPTED)],
+                         state)
+    assert ResumeMission() in actions and state.phase is Phase.RESUME
+    state, _ = run([ResumeConfirmed(21.0)], state)
+    assert state.phase is Phase.NOMINAL and not state.fell_back

@@ -11,7 +11,8 @@ known as geometry); `sta_maps.dem.build` feeds it from a DEM. Both end in `assem
   weight = |centroid_a − pinch| + |pinch − centroid_b|; inter-layer links = pairs of cells
   of consecutive layers (or of every layer pair) whose polygons overlap with non-zero area,
   with the overlap polygon and its area (the off-diagonal block C of the source's
-  eq. 5.2.2), found with a shapely STRtree and vectorised intersections.
+  eq. 5.2.2), candidates from a shapely STRtree, overlaps in closed form
+  (`sta_maps.decompose.trapezoid_overlap`).
 """
 
 from __future__ import annotations

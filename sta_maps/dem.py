@@ -45,9 +45,9 @@ from strata.errors import UserError
 
 def auto_layers(terrain: Terrain, *, clearance_m: float = 30.0, step_m: float | None = None,
                 count: int | None = None) -> list[tuple[float, float]]:
-    """Layers covering the DEM's relief: contiguous [lo, lo + step] whose thresholds
-    ``lo − clearance`` sit at the middles of equal bands between the lowest and highest
-    valid posts, so no layer is entirely blocked or entirely free.
+    """Layers covering the DEM's relief: contiguous [lo, lo + step] (each top is exactly the
+    next floor) whose thresholds ``lo − clearance`` are spread evenly and centred between
+    the lowest and highest valid posts, so no layer is entirely blocked or entirely free.
 
     Give `step_m` (layer thickness) or `count` (number of layers; default 5).
     """
@@ -68,13 +68,11 @@ def auto_layers(terrain: Terrain, *, clearance_m: float = 30.0, step_m: float | 
         if not 1 <= n <= 200:
             raise UserError(f"layer count {n}: must be 1 … 200")
         step = relief / n
-    band = relief / n
-    out = []
-    for k in range(n):
-        thr = zmin + (k + 0.5) * band
-        lo = round(thr + clearance_m, 1)
-        out.append((lo, round(lo + step, 1)))
-    return out
+    # Thresholds (lo − clearance) are centred on the relief, `step` apart; the edges are
+    # rounded once so layer k's top is exactly layer k+1's floor (contiguous, no gaps).
+    first_thr = zmin + 0.5 * (relief - (n - 1) * step)
+    edges = np.round(first_thr + clearance_m + step * np.arange(n + 1), 1)
+    return [(float(edges[k]), float(edges[k + 1])) for k in range(n)]
 
 
 def terrain_preview(terrain: Terrain, max_side: int = 600) -> TerrainPreview:

@@ -152,6 +152,7 @@ class DdrrtParams:
     budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5
+    sdr_retries: int = 2  # ours: SDR again (2× budget) when no route avoids the failure
     follow_reroutes: bool = True  # False: return at the first REROUTE decision
     allow_layer_change: bool = True
     follow_layer_change: bool = True
@@ -259,6 +260,7 @@ class _Run:
     first_collision_time: float | None = None
     clock: Callable[[], float] | None = None
     seq_id: int = 0
+    sdr_retries: int = 0
     goal_extended: set[tuple[int, int, int]] = field(default_factory=set)
 
 
@@ -494,6 +496,28 @@ class DDRRT:
                                 f"SDR in cells {list(window)}; {run.budget.describe()}",
                                 window, run.budget))
 
+    def _retry_sdr(self, run: _Run, sched: SdrSchedule | None, budget: SdrBudget | None,
+                   n_excluded: int) -> bool:
+        """Ours: SDR failed and the layer has no route around the failed transition (a
+        single corridor). Before the layer change, SDR gets the same window again with
+        twice the budget, up to `sdr_retries` times (the source would give up on a budget
+        that was only an area share)."""
+        if (sched is None or budget is None or run.sdr_retries >= self.params.sdr_retries
+                or run.samples >= self.params.total_samples):
+            return False
+        run.sdr_retries += 1
+        del run.excluded[n_excluded:]  # the failed transition is tried again
+        branches = min(2 * sched.budget, self.params.total_samples - run.samples)
+        run.budget = replace(budget, branches=branches)
+        run.schedule = replace(sched, budget=branches, used=0)
+        run.mode = Mode.SDR
+        self._event(run, Event(EventKind.ENTER_SDR, run.samples,
+                               f"no route avoids {sched.current_cell} → {sched.next_cell}: "
+                               f"SDR again in cells {list(sched.window)} with "
+                               f"{branches} branches (retry {run.sdr_retries})",
+                               sched.window, run.budget))
+        return True
+
     def _sdr_step(self, run: _Run, problem: PlanProblem) -> int | None:
         """One Appendix A iteration; returns a new node index (or None)."""
         sched = run.schedule
@@ -644,11 +668,18 @@ class DDRRT:
                 if outcome is SdrOutcome.BREACHED:
                     self._after_breach(run)
                 elif outcome is SdrOutcome.FAILED:
+                    failed_sched, failed_budget = run.schedule, run.budget
+                    n_excluded = len(run.excluded)
                     cont, status = self._reroute(run, problem)
                     if status is not None:
                         return self._result(run, status, run.last_safe_node, clock)
                     if not cont:
-                        return self._layer_or_nothing(run, problem, stop, clock)
+                        res = self._layer_or_nothing(run, problem, stop, clock)
+                        if res is not None:
+                            return res
+                        if self._retry_sdr(run, failed_sched, failed_budget, n_excluded):
+                            continue
+                        return self._no_solution(run, clock)
                 continue
             if reached is not None:
                 return self._result(run, PlanStatus.EXACT, reached, clock)
@@ -700,7 +731,8 @@ class DDRRT:
         return None
 
     def _layer_or_nothing(self, run: _Run, problem: PlanProblem, stop: StopCondition,
-                          clock: Callable[[], float] | None) -> PlanResult:
+                          clock: Callable[[], float] | None) -> PlanResult | None:
+        """B6's second step: a flyable change to another layer (the result), else None."""
         p = self.params
         node = run.last_safe_node
         if p.allow_layer_change and isinstance(self.router, MapRouter):
@@ -722,9 +754,12 @@ class DDRRT:
                 if not p.follow_layer_change or run.samples >= p.total_samples:
                     return self._result(run, PlanStatus.LAYER_CHANGE, None, clock, head, lc)
                 return self._continue_on_layer(run, problem, lc, head, stop, clock)
+        return None
+
+    def _no_solution(self, run: _Run, clock: Callable[[], float] | None) -> PlanResult:
         self._event(run, Event(EventKind.NO_SOLUTION, run.samples,
-                                "no route avoids the failed transitions on any reachable layer"))
-        return self._result(run, PlanStatus.NO_SOLUTION, node, clock)
+                               "no route avoids the failed transitions on any reachable layer"))
+        return self._result(run, PlanStatus.NO_SOLUTION, run.last_safe_node, clock)
 
     def _layer_options(self, run: _Run, problem: PlanProblem) -> tuple[list[LayerChange], int]:
         """Layer changes from the last safe node, else from other nodes of the forest nearest

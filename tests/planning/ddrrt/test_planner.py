@@ -232,3 +232,19 @@ def test_steering_arcs_respect_the_turn_radius() -> None:
         pts = st.chords(float(x), float(y), psi, e)
         assert np.allclose(pts[0, :2], (x, y)) and np.allclose(pts[-1, :2],
                                                              (e.end_x_m, e.end_y_m))
+
+
+def test_real_canyon_layer_is_solved_safely_and_flyably() -> None:
+    """Inside the Grand Canyon (1200–1400 m AMSL, slab cells a few metres to a few hundred
+    wide, an unmapped box half-way): thin-cell windows, the 2R prefix rule and the SDR retry
+    are what make this work; every continuation is checked against the raw terrain core."""
+    from tests.conftest import shared_dem
+
+    case = ex.canyon_case(shared_dem("grand_canyon"))
+    for seed in range(3):
+        _, res = _solve(case, seed)
+        assert res.status is PlanStatus.EXACT, [e.detail for e in res.events]
+        dense = res.path.sample(2.0)
+        assert _ground_truth_ok(case, dense[:, :2])
+        assert _turn_rate_ok(dense, case.turn_radius_m)
+        assert res.checks < 400  # OMPL RRT spends its 2000 motion checks here and fails

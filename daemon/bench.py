@@ -298,8 +298,9 @@ def bench_map(*, fine: bool = True, seed: int = 1) -> Any:
                                Frame.at(HOME[0], HOME[1]))
 
 
-def _contact_spot(d: Any) -> tuple[float, float, float] | None:
-    """Middle of the first leg ahead whose start is at least 400 m from the aircraft."""
+def _contact_spot(d: Any, mode: str) -> tuple[float, float, float] | None:
+    """Where the benchmark's obstacle appears: on the first route waypoint at least 400 m
+    ahead ("waypoint"), or in the middle of the leg that starts there ("leg")."""
     import numpy as np
 
     pose = d._pose()
@@ -310,12 +311,13 @@ def _contact_spot(d: Any) -> tuple[float, float, float] | None:
     pts = [np.asarray(p) for p in route]
     for a, b in itertools.pairwise(pts):
         if np.linalg.norm(a[:2] - here) >= 400.0 and np.linalg.norm(b[:2] - a[:2]) > 100.0:
-            mid = 0.5 * (a + b)
-            return float(mid[0]), float(mid[1]), float(mid[2])
+            spot = a if mode == "waypoint" else 0.5 * (a + b)
+            return float(spot[0]), float(spot[1]), float(spot[2])
     return None
 
 
-def detect_latency(repeats: int = 10, sta_map: Any = None) -> dict[str, Any]:
+def detect_latency(repeats: int = 10, sta_map: Any = None, mode: str = "waypoint"
+                   ) -> dict[str, Any]:
     """Contact published on zenoh → threat → DDRRT → revision verified, through the whole
     daemon (contact monitor at 10 Hz, planner thread, guarded revision, read-back)."""
     import json
@@ -331,7 +333,7 @@ def detect_latency(repeats: int = 10, sta_map: Any = None) -> dict[str, Any]:
 
     sta_map = sta_map if sta_map is not None else bench_map()
     times: list[float] = []
-    plan_s: list[float] = []
+    after_fallback: list[float] = []
     results: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as tmp, SitlProcess(duration_s=300) as sitl:
         tmp = os.environ.get("STRATA_BENCH_LOG_DIR", tmp)  # keep the logs if asked
@@ -345,7 +347,9 @@ def detect_latency(repeats: int = 10, sta_map: Any = None) -> dict[str, Any]:
         outcome: list[str] = []
 
         def on_upload(result: Any, elapsed_s: float) -> None:
-            outcome.append(result.value)
+            # called before the supervisor sees the outcome: its state tells whether the
+            # first plan failed and a fallback came first
+            outcome.append(result.value + ("_after_fallback" if d.state.fell_back else ""))
             done.set()
 
         d.on_upload = on_upload
@@ -366,13 +370,12 @@ def detect_latency(repeats: int = 10, sta_map: Any = None) -> dict[str, Any]:
                 while d.state.phase is not Phase.NOMINAL and time.monotonic() < t_end:
                     time.sleep(0.05)
                 time.sleep(1.0)  # let the aircraft settle on the revised legs
-                spot = _contact_spot(d)
+                spot = _contact_spot(d, mode)
                 if spot is None:
                     break
                 x, y, alt = spot
                 done.clear()
                 outcome.clear()
-                runs0 = d._worker.runs
                 t0 = time.perf_counter()
                 z.put(f"strata/bench/contacts/in/k{k}", json.dumps(
                     {"kind": "obstacle", "x_m": x, "y_m": y, "alt_amsl_m": alt}).encode())
@@ -384,17 +387,17 @@ def detect_latency(repeats: int = 10, sta_map: Any = None) -> dict[str, Any]:
                 results[name] = results.get(name, 0) + 1
                 if name == "accepted":
                     times.append(dt)
-                res = getattr(d._planner_port, "last_result", None)
-                if res is not None and d._worker.runs > runs0 and res.decision_s is not None:
-                    plan_s.append(res.decision_s)
+                elif name == "accepted_after_fallback":
+                    after_fallback.append(dt)
         finally:
             z.close()
             stop.set()
             th.join(5.0)
-    return {"repeats": repeats, "results": results, "map_cells": sta_map.n_cells,
+    return {"repeats": repeats, "contact": mode, "results": results,
+            "map_cells": sta_map.n_cells,
             "median_ms": 1e3 * _percentile(times, 50), "p90_ms": 1e3 * _percentile(times, 90),
             "max_ms": 1e3 * max(times) if times else math.nan,
-            "planner_decision_median_ms": 1e3 * _percentile(plan_s, 50)}
+            "after_fallback_median_ms": 1e3 * _percentile(after_fallback, 50)}
 
 
 def _rss_mb() -> float:

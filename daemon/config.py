@@ -56,7 +56,7 @@ class SupervisorSection:
     layer_change_timeout_s: float = 2.0
     upload_timeout_s: float = 15.0
     resume_timeout_s: float = 10.0
-    fallback_hold_s: float = 10.0
+    fallback_hold_s: float = 3.0
     planner_budget_s: float = 0.5
 
 

@@ -212,7 +212,7 @@ class SupervisorConfig:
     layer_change_timeout_s: float = 2.0
     upload_timeout_s: float = 15.0
     resume_timeout_s: float = 10.0
-    fallback_hold_s: float = 10.0
+    fallback_hold_s: float = 3.0
     fallback: FallbackKind = FallbackKind.LOITER
     climb_m: float = 100.0
 

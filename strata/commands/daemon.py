@@ -98,9 +98,17 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 
 
 def bench(args: argparse.Namespace) -> int:
-    from daemon.bench import SCENARIOS, nominal_load, revision_latency
+    from daemon.bench import SCENARIOS, detect_latency, nominal_load, revision_latency
 
     out: dict[str, object] = {}
+    e2e = detect_latency(args.repeats)
+    out["detect_to_verified"] = e2e
+    if not args.json:
+        print(f"detect → revised mission verified (DDRRT, 30 items, SITL 50 Hz, loopback): "
+              f"median {e2e['median_ms']:.0f} ms, p90 {e2e['p90_ms']:.0f} ms, max "
+              f"{e2e['max_ms']:.0f} ms (first plan succeeded); after a fallback and replan: "
+              f"median {e2e['after_fallback_median_ms']:.0f} ms; results {e2e['results']}",
+              flush=True)
     scenarios = SCENARIOS if args.scenario == "all" else (args.scenario,)
     for sc in scenarios:
         r = revision_latency(args.repeats, scenario=sc, sitl_rate_hz=args.sitl_rate)

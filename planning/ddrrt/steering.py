@@ -171,6 +171,8 @@ class Steering:
         """The first `chords` chords of `ext` (its collision-free prefix) as an edge."""
         n = self.chord_count(ext.length_m, ext.curvature_per_m)
         s = ext.length_m * chords / n
+        if ext.curvature_per_m == 0.0:
+            psi = ext.end_heading_rad  # a straight edge runs along its own heading
         ex, ey, eh = arc_point(x, y, psi, ext.curvature_per_m, s)
         return Extension(ex, ey, eh, s, ext.curvature_per_m, False)
 
@@ -180,6 +182,10 @@ class Steering:
         if n == 1:
             return np.array([[x, y, psi], [ext.end_x_m, ext.end_y_m, ext.end_heading_rad]])
         s = np.linspace(0.0, ext.length_m, n + 1)
+        if ext.curvature_per_m == 0.0:
+            # a straight edge runs along its own heading (holonomic edges leave the node in
+            # any direction; fixed-wing straight edges keep the node's heading anyway)
+            psi = ext.end_heading_rad
         pts = arc_points(x, y, psi, ext.curvature_per_m, s)
         pts[-1, 0], pts[-1, 1] = ext.end_x_m, ext.end_y_m
         return pts

@@ -124,7 +124,10 @@ class Continuation:
             length = float(self.length_per_edge_m[i])
             n = max(1, math.ceil(length / spacing_m))
             s = np.linspace(0.0, length, n + 1)[1:]
-            pts = arc_points(x, y, psi, float(self.curvature_per_m[i]), s)
+            kappa = float(self.curvature_per_m[i])
+            if kappa == 0.0:
+                psi = float(self.poses[i + 1, PSI])  # straight: along the edge's own heading
+            pts = arc_points(x, y, psi, kappa, s)
             frac = s / length if length > 0 else np.ones_like(s)
             out.append(np.column_stack([pts[:, 0], pts[:, 1], z + frac * (z1 - z),
                                         pts[:, 2], t + frac * (t1 - t)]))

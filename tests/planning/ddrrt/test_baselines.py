@@ -73,3 +73,20 @@ def test_side_switch_measure() -> None:
     xy = np.array([[0, 1], [0, -1], [0, 1], [0, 2], [0, -2], [50, 50]], float)
     sw, n = ex.side_switches(xy, None, (-10.0, 0.0), (10.0, 0.0), (0.0, 0.0), 5.0)
     assert (sw, n) == (3, 5)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_free_holonomic_edges_are_checked_along_their_own_direction(seed: int) -> None:
+    """A free straight edge leaves its node in any direction and is cut into chords; the
+    chords (and the sampled path) must follow the edge, not the parent's heading."""
+    dom = (0.0, 0.0, 1000.0, 1000.0)
+    rect = shapely.box(400, 250, 600, 750)
+    world = CollisionWorld.from_layers(dom, [(300.0, 600.0, rect)], 5.0)
+    prob = PlanProblem(AircraftState(100.0, 500.0, 450.0, 0.0, 0.0), (900.0, 500.0),
+                       np.array([[900.0, 500.0]]))
+    run = GoalBiasedRRT(world, dom, RrtParams(total_samples=5000, turn_radius_m=None,
+                                              step_s=None, airspeed_mps=100.0,
+                                              goal_tol_m=50.0, time_indexed=False),
+                        seed=seed).solve(prob)
+    assert run.success
+    assert shapely.distance(rect, shapely.points(run.path_xy)).min() >= 5.0 - 1e-6

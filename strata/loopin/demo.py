@@ -172,7 +172,8 @@ def _draw_zenoh(ax: Any, path: Path, fr: Any) -> None:
             ax.add_collection(LineCollection(segs, colors="yellow", linewidths=0.6,
                                              alpha=0.8, zorder=4,
                                              label="DDRRT tree" if k == 0 else None))
-    for k, rt in enumerate(routes[1:]):  # the first is the mission as read at start-up
+    revised = [rt for rt in routes if "read from the autopilot" not in str(rt.get("why"))]
+    for k, rt in enumerate(revised):
         pts = [(it["lon_deg"], it["lat_deg"]) for it in rt.get("items", [])[1:]
                if it.get("command") == 16]
         if len(pts) >= 2:

@@ -577,7 +577,8 @@ def prepare(sc: LoopinScenario, out: Path) -> Prepared:
     mission = Mission.from_positions(pos[0], pos[1:], cruise_speed_mps=r.airspeed_mps)
     write_mission(out / "mission.plan", mission)
     sitl = _absolute_paths(resolve_relative(sc.sitl, m, pm, r.airspeed_mps), sc.path.parent)
-    duration = sc.duration_s or (pm.length_m / r.airspeed_mps * 1.6 + 60.0)
+    # room for a detour: runs that reach the goal stop early anyway
+    duration = sc.duration_s or (pm.length_m / r.airspeed_mps * 2.2 + 60.0)
     d0 = pm.xyz[1] - pm.xyz[0]
     heading = math.degrees(math.atan2(d0[0], d0[1])) % 360.0
     sitl["name"] = sc.name

@@ -46,6 +46,23 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s))
     else:
-        print(json.dumps(s, indent=2))
+        print(format_table(s))
         print(f"wrote {args.out}/results.csv, summary.json, campaign.png")
     return 0
+
+
+def format_table(s: dict) -> str:
+    """The campaign summary as a text table."""
+    n = s["cases"] or 1
+    rows = [("runs", f"{s['cases']}")]
+    for k, v in sorted(s["outcomes"].items(), key=lambda kv: -kv[1]):
+        rows.append((f"  {k}", f"{v} ({100 * v / n:.1f} %)"))
+    rows += [("runs with a truth collision", f"{s['runs_with_collision']}"),
+             ("min clearance to hidden objects", f"{s['min_clearance_m']} m"),
+             ("reroutes / layer changes / fallbacks",
+              f"{s['reroutes']} / {s['layer_changes']} / {s['fallbacks']}"),
+             ("median decision latency", f"{s['decision_latency_median_s']} s")]
+    rows += [(f"offline {p} success", f"{100 * (r or 0):.1f} %")
+             for p, r in s["offline_success_rate"].items()]
+    w = max(len(a) for a, _ in rows)
+    return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)

@@ -149,6 +149,7 @@ class DdrrtParams:
     # `sdr_min_branches`; 0.0 / 1 reproduce the source exactly.
     sdr_min_window_area_m2: float | None = None
     sdr_min_branches: int = 20
+    sdr_turn_disc_cap: float | None = 2.0  # B2 (ours): ≤ k seeds per π R² of the window
     budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5
@@ -487,6 +488,12 @@ class DDRRT:
         floor = min(floor, max(1, self.params.total_samples - run.samples))
         if run.budget.branches < floor:
             run.budget = replace(run.budget, branches=floor)
+        cap_k = self.params.sdr_turn_disc_cap
+        if cap_k is not None and r:
+            # B2 with the turning disc: at most cap_k seeds per π R² of the window
+            cap = max(floor, math.ceil(cap_k * run.budget.window_area_m2 / (math.pi * r * r)))
+            if run.budget.branches > cap:
+                run.budget = replace(run.budget, branches=cap, disc_cap=cap)
         run.schedule = SdrSchedule(tuple(behind) + tuple(window), run.budget.branches,
                                    i_seq=len(behind))
         run.mode = Mode.SDR

@@ -100,7 +100,7 @@ def test_obstructed_waypoint_keeps_only_the_goal_and_sdr_starts_at_50(
 
 def test_portal_block_fails_sdr_and_reroutes_around_the_failed_transition(
         portal_case: ex.Case) -> None:
-    _, res = _solve(portal_case, 1, budget_base=BudgetBase.TOTAL)
+    _, res = _solve(portal_case, 1, budget_base=BudgetBase.TOTAL, sdr_turn_disc_cap=None)
     assert res.status is PlanStatus.EXACT
     failed = [e for e in res.events if e.kind is EventKind.SDR_FAILED]
     reroutes = [e for e in res.events if e.kind is EventKind.REROUTE]

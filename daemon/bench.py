@@ -299,8 +299,8 @@ def bench_map(*, fine: bool = True, seed: int = 1) -> Any:
 
 
 def _contact_spot(d: Any, mode: str) -> tuple[float, float, float] | None:
-    """Where the benchmark's obstacle appears: on the first route waypoint at least 400 m
-    ahead ("waypoint"), or in the middle of the leg that starts there ("leg")."""
+    """Where the benchmark's obstacle appears: on the first waypoint after the one being
+    flown that is at least 300 m away ("waypoint"), or mid-leg after it ("leg")."""
     import numpy as np
 
     pose = d._pose()
@@ -309,8 +309,8 @@ def _contact_spot(d: Any, mode: str) -> tuple[float, float, float] | None:
         return None
     here = np.array([pose.x_m, pose.y_m])
     pts = [np.asarray(p) for p in route]
-    for a, b in itertools.pairwise(pts):
-        if np.linalg.norm(a[:2] - here) >= 400.0 and np.linalg.norm(b[:2] - a[:2]) > 100.0:
+    for a, b in itertools.pairwise(pts[1:]):  # never the item being flown
+        if np.linalg.norm(a[:2] - here) >= 300.0 and np.linalg.norm(b[:2] - a[:2]) > 100.0:
             spot = a if mode == "waypoint" else 0.5 * (a + b)
             return float(spot[0]), float(spot[1]), float(spot[2])
     return None
@@ -411,7 +411,7 @@ def _rss_mb() -> float:
 
 
 def nominal_load(seconds: float = 10.0, rate_hz: float = 50.0,
-                 sta_map_path: str | None = None) -> dict[str, Any]:
+                 sta_map_path: str | None = None, *, sta_map: Any = None) -> dict[str, Any]:
     """CPU % of one core and RSS of the whole daemon at `rate_hz` telemetry, nominal."""
     import tempfile
     from dataclasses import replace
@@ -419,7 +419,6 @@ def nominal_load(seconds: float = 10.0, rate_hz: float = 50.0,
     from daemon.app import Daemon
     from daemon.config import DaemonConfig, LogsConfig, MavlinkConfig, ZenohConfig
 
-    sta_map = None
     if sta_map_path:
         from sta_maps.io import load
 

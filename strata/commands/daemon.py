@@ -87,7 +87,9 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
         "loopback UDP and measures the daemon's mission revision latency for a 30-item "
         "mission, then the whole daemon's CPU and RSS when nominal at 50 Hz telemetry.",
     )
-    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--repeats", type=int, default=20, help="revision repetitions")
+    p.add_argument("--e2e-repeats", type=int, default=8,
+                   help="end-to-end (detect → verified) repetitions")
     p.add_argument("--scenario", choices=("detour", "grow", "tail", "all"), default="all")
     p.add_argument("--sitl-rate", type=float, default=50.0,
                    help="SITL loop rate, Hz (ArduPlane's main loop runs at 50 Hz)")
@@ -98,31 +100,44 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 
 
 def bench(args: argparse.Namespace) -> int:
-    from daemon.bench import SCENARIOS, detect_latency, nominal_load, revision_latency
+    from daemon.bench import (
+        SCENARIOS,
+        bench_map,
+        detect_latency,
+        nominal_load,
+        revision_latency,
+    )
 
     out: dict[str, object] = {}
-    e2e = detect_latency(args.repeats)
-    out["detect_to_verified"] = e2e
-    if not args.json:
-        print(f"detect → revised mission verified (DDRRT, 30 items, SITL 50 Hz, loopback): "
-              f"median {e2e['median_ms']:.0f} ms, p90 {e2e['p90_ms']:.0f} ms, max "
-              f"{e2e['max_ms']:.0f} ms (first plan succeeded); after a fallback and replan: "
-              f"median {e2e['after_fallback_median_ms']:.0f} ms; results {e2e['results']}",
-              flush=True)
+
+    def say(text: str) -> None:
+        if not args.json:
+            print(text, flush=True)
+
+    load = nominal_load(args.load_seconds, 50.0, args.map)
+    out["nominal_50hz"] = load
+    say(f"nominal at 50 Hz{' with ' + args.map if args.map else ', no map'}: CPU "
+        f"{load['cpu_pct_one_core']} % of one core, RSS {load['rss_mb']} MB, "
+        f"{load['messages_per_s']} msg/s, phase {load['phase']}, map cells {load['map_cells']}")
+    if not args.map:
+        big = nominal_load(args.load_seconds, 50.0, None, sta_map=bench_map(fine=True))
+        out["nominal_50hz_10k_map"] = big
+        say(f"nominal at 50 Hz with the {big['map_cells']}-cell bench map: CPU "
+            f"{big['cpu_pct_one_core']} % of one core, RSS {big['rss_mb']} MB (this process, "
+            f"after the run above)")
     scenarios = SCENARIOS if args.scenario == "all" else (args.scenario,)
     for sc in scenarios:
         r = revision_latency(args.repeats, scenario=sc, sitl_rate_hz=args.sitl_rate)
         out[f"revision_{sc}"] = r
-        if not args.json:
-            print(f"revision {sc:6s} (30 items, SITL {args.sitl_rate:g} Hz, loopback UDP): "
-                  f"median {r['median_ms']:.0f} ms, p90 {r['p90_ms']:.0f} ms, "
-                  f"max {r['max_ms']:.0f} ms, results {r['results']}", flush=True)
-    load = nominal_load(args.load_seconds, 50.0, args.map)
-    out["nominal_50hz"] = load
+        say(f"revision {sc:6s} (30 items, SITL {args.sitl_rate:g} Hz, loopback UDP): "
+            f"median {r['median_ms']:.0f} ms, p90 {r['p90_ms']:.0f} ms, "
+            f"max {r['max_ms']:.0f} ms, results {r['results']}")
+    e2e = detect_latency(args.e2e_repeats, sta_map=bench_map(fine=False))
+    out["detect_to_verified"] = e2e
+    say(f"detect → revised mission verified (zenoh contact, DDRRT on a {e2e['map_cells']}-cell "
+        f"map, 30 items, SITL 50 Hz): first plan succeeded: median {e2e['median_ms']:.0f} ms, "
+        f"p90 {e2e['p90_ms']:.0f} ms; after a fallback and replan: median "
+        f"{e2e['after_fallback_median_ms']:.0f} ms; outcomes {e2e['results']}")
     if args.json:
         print(json.dumps(out))
-    else:
-        print(f"nominal at 50 Hz: CPU {load['cpu_pct_one_core']} % of one core, RSS "
-              f"{load['rss_mb']} MB, {load['messages_per_s']} msg/s, phase {load['phase']}, "
-              f"map cells {load['map_cells']}")
     return 0

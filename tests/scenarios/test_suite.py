@@ -26,7 +26,8 @@ NEEDS_DEM = {"narrow_canyon": "grand_canyon"}
 # a fixed daemon or DDRRT shows up as XPASS.
 KNOWN = {
     "crossing_intruder": "daemon: intruder tracks and plans run on the daemon's wall clock "
-                         "while the SITL runs 6x: thrashing continuations, truth collision",
+                         "while the SITL runs 6x: thrashing continuations, truth collision "
+                         "(at 1x: no collision, 193 m, but 360 uploads and a fallback)",
     "head_on_intruder": "daemon: same clock mismatch; at 1x it falls back safely instead",
     "hidden_obstacle": "DDRRT: no in-layer detour around a small mast (SDR window of one "
                        "cell), layer changes or km-long detours that run out of time",

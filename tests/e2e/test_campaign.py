@@ -81,3 +81,20 @@ def test_a_failing_case_is_a_recorded_row_through_dask(jacksboro, tmp_path: Path
     assert "50000" in row["detail"] or row["outcome"] == "crashed", row
     s = summarise([row], ("rrt",))
     assert s["cases"] == 1 and s["runs_with_collision"] == 0
+
+
+def test_an_existing_scheduler_is_used_by_address() -> None:
+    """`--scheduler tcp://HOST:PORT`: the campaign's client connects to a running scheduler."""
+    from dask.distributed import LocalCluster
+
+    from strata.loopin.campaign import _client
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0", scheduler_port=0) as cluster:
+        client, own = _client(4, cluster.scheduler_address)
+        try:
+            assert own is None  # no cluster of its own
+            assert client.scheduler.address == cluster.scheduler_address
+            assert client.submit(sum, [1, 2, 3]).result(timeout=30) == 6
+        finally:
+            client.close()

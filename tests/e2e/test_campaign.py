@@ -89,7 +89,7 @@ def test_an_existing_scheduler_is_used_by_address() -> None:
 
     from strata.loopin.campaign import _client
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1",
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address="127.0.0.1:0", scheduler_port=0) as cluster:
         client, own = _client(4, cluster.scheduler_address)
         try:

@@ -337,7 +337,10 @@ class Daemon:
             self._next_watch_s = now + THREAT_WATCH_PERIOD_S
             self._watch_threats(now)
         while not self._events.empty():
-            self._step(self._events.get_nowait())
+            ev = self._events.get_nowait()
+            if isinstance(ev, sv.PlannerDecided):
+                self._on_decision(ev.decision)
+            self._step(ev)
         self._check_resume(now)
         self._step(sv.Tick(now))
         self._publish(now)
@@ -488,10 +491,6 @@ class Daemon:
             self._events.put(sv.UploadFinished(now, sv.UploadOutcome.UNKNOWN,
                                                "no verified mission to revise"))
             return
-        if self.bus is not None:
-            self.bus.publish("planner/decision", d)
-            if d.tree_edges:
-                self.bus.publish("planner/tree", {"plan_id": d.plan_id, "edges": d.tree_edges})
         target, first_new = build_revision(self.mission, self.telemetry.current_seq, d,
                                            self.geo, self._home_alt_m())
         self._revision_first_new = first_new
@@ -509,6 +508,18 @@ class Daemon:
             own_system=self.cfg.mavlink.system_id, own_component=self.cfg.mavlink.component_id)
         self._commands += 1
         self._transfer.start()
+
+    def _on_decision(self, d: sv.PlannerDecision) -> None:
+        """Log and publish every planner decision (and its tree), whatever follows."""
+        self._note("decision", plan_id=d.plan_id, decision=d.kind.value, reason=d.reason,
+                   waypoints=d.waypoints, rejoin_index=d.rejoin_index, samples=d.samples)
+        if self.bus is not None:
+            self.bus.publish("planner/decision", {
+                "plan_id": d.plan_id, "kind": d.kind.value, "reason": d.reason,
+                "waypoints": d.waypoints, "rejoin_index": d.rejoin_index,
+                "replace_current": d.replace_current, "samples": d.samples})
+            if d.tree_edges:
+                self.bus.publish("planner/tree", {"plan_id": d.plan_id, "edges": d.tree_edges})
 
     def _fallback(self, a: sv.CommandFallback) -> None:
         self._commands += 1

@@ -134,6 +134,8 @@ def test_discovers_reads_the_mission_and_publishes_on_zenoh_then_falls_back_with
             wait_until(lambda: d.state.phase is Phase.FALLBACK, 10, "fallback")
             wait_until(lambda: d.telemetry.custom_mode == 12, 10, "SITL in LOITER")
             wait_until(lambda: "strata/t1/events" in got, 5, "transition events on zenoh")
+            wait_until(lambda: "strata/t1/planner/decision" in got, 5, "the decision on zenoh")
+            assert got["strata/t1/planner/decision"][-1]["kind"] == "no_solution"
             sub.undeclare()
         phases = [(r["from"], r["to"]) for r in records(tmp_path, "transition")]
         assert ("nominal", "threat") in phases and ("threat", "fallback") in phases

@@ -6,7 +6,8 @@ point, sized so that with the world's inflation it keeps `obstacle_clearance_m`)
 intruder tracks (constant velocity, time-indexed), picks the rejoin waypoint (the first
 mission waypoint past every threatening contact), asks the map's router for the cell route
 from the aircraft's cell to the rejoin waypoint's cell (the SDR window), and runs
-`DDRRT.solve` toward the mission's own waypoints with the injected stop condition. The
+`DDRRT.solve` toward the mission's own waypoints with the injected stop condition (again
+with the next seed while an attempt fails and the budget lasts). The
 continuation is thinned to mission waypoints by greedy shortcuts, each straight leg checked
 against the same world. The planner's decision trace (ENTER_SDR / REROUTE / LAYER_CHANGE)
 is replayed to the supervisor as progress before the decision — the DDRRT reports its
@@ -23,6 +24,7 @@ import numpy as np
 from daemon import supervisor as sv
 
 OBSTACLE_BOX_HALF_M = 5.0
+MAX_ATTEMPTS = 4
 OBSTACLE_BOX_HEIGHT_M = 50.0
 
 
@@ -85,6 +87,7 @@ class DdrrtPort:
         self._layer = layer
         self._seed = seed
         self.last_result: Any = None
+        self.attempts = 0
 
     def plan(self, request: sv.PlanRequest, stop: Any,
              progress: Callable[[sv.Phase], None]) -> sv.PlannerDecision:
@@ -133,8 +136,15 @@ class DdrrtPort:
             start=AircraftState(x, y, alt, request.course_rad, 0.0),
             goal_xy=(float(goal[0]), float(goal[1])), waypoints=route[:j + 1, :2],
             route_cells=routes[0], layer=layer)
-        planner = DDRRT(m, world, self._params, seed=self._seed + pid)
-        result = planner.solve(problem, stop)
+        # the DDRRT is randomised: when an attempt ends without a path and budget remains,
+        # try again with the next seed (anytime use of the same stop condition)
+        for attempt in range(MAX_ATTEMPTS):
+            planner = DDRRT(m, world, self._params,
+                            seed=self._seed + MAX_ATTEMPTS * pid + attempt)
+            result = planner.solve(problem, stop)
+            if result.status is PlanStatus.EXACT or stop():
+                break
+        self.attempts = attempt + 1
         self.last_result = result
         for ev in result.events:
             phase = {EventKind.ENTER_SDR: sv.Phase.SDR, EventKind.REROUTE: sv.Phase.REROUTE,
@@ -146,7 +156,8 @@ class DdrrtPort:
         if result.status is not PlanStatus.EXACT or result.path is None:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
                                       reason=f"DDRRT {result.status.value} after "
-                                      f"{result.samples} samples", tree_edges=edges,
+                                      f"{result.samples} samples ({self.attempts} "
+                                      f"attempt(s))", tree_edges=edges,
                                       samples=result.samples)
         kind = (sv.DecisionKind.LAYER_CHANGE if EventKind.LAYER_CHANGE in kinds else
                 sv.DecisionKind.REROUTE if EventKind.REROUTE in kinds else

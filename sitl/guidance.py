@@ -44,6 +44,7 @@ from sitl.airframe import GRAVITY_MPS2, Airframe
 from sitl.core import Home, MissionItem, MissionStore, PlaneMode
 from sitl.world import LocalFrame
 
+ZERO_LEG_M = 1.0  # legs shorter than this count as zero length (reached at once)
 
 class Cmd(enum.IntEnum):
     """MAV_CMD values the guidance understands."""
@@ -351,6 +352,9 @@ class Guidance:
         b_n, b_e = tgt.y, tgt.x
         ab_n, ab_e = b_n - a_n, b_e - a_e
         ab_len = math.hypot(ab_n, ab_e)
+        # ArduPlane (Location::line_path_proportion): a leg of zero length is complete at once,
+        # so a waypoint on top of the previous one is reached, never circled forever.
+        zero_leg = origin is not None and ab_len < ZERO_LEG_M
         if ab_len < 1e-6:
             ab_n, ab_e = b_n - pn, b_e - pe
             ab_len = max(math.hypot(ab_n, ab_e), 1e-6)
@@ -384,7 +388,7 @@ class Guidance:
                 accept_m = item.param2 if item.param2 > 0 else self._turn_distance(l1)
             past = (pn - b_n) * un + (pe - b_e) * ue >= 0.0 and origin is not None
             accept = accept_m
-            reached = wp_dist <= accept or past
+            reached = wp_dist <= accept or past or zero_leg
         if alt_override is not None:
             alt_dem = alt_override
         elif (origin is not None and ab_len > 1.0

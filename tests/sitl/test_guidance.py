@@ -269,3 +269,15 @@ def test_guided_without_a_new_target_loiters_where_it_is() -> None:
     g.enter_mode(PlaneMode.GUIDED, s2)  # the old target was for the previous GUIDED entry
     out = g.update(s2, PlaneMode.GUIDED, TinyStore([]))
     assert (out.target_x_m, out.target_y_m, out.target_alt_amsl_m) == (500.0, 500.0, 700.0)
+
+
+def test_a_waypoint_on_top_of_the_previous_one_is_reached_at_once_not_circled() -> None:
+    # Mission revisions can leave two items at the same place (e.g. a climb over a hazard
+    # then the original item below it); ArduPlane completes a zero-length leg at once.
+    items = [wp(1, 0.0, 1500.0, 150.0), wp(2, 0.0, 1500.0, 150.0), wp(3, 0.0, 1500.0, 100.0),
+             wp(4, 1500.0, 1500.0, 100.0)]
+    _, reached, _ = fly(TinyStore(items), 120.0)
+    seqs = [r[0] for r in reached]
+    assert seqs[:4] == [1, 2, 3, 4]
+    t_first, t_third = reached[0][1], reached[2][1]
+    assert t_third - t_first < 1.0  # no loiter around the repeated point

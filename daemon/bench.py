@@ -4,7 +4,7 @@ Measured, never asserted:
 
 0. "detect → revised mission uploaded and verified", end to end: an obstacle contact
    published on zenoh on the next leg of the 30-item mission the SITL flies; the whole
-   daemon detects it (monitor at 10 Hz), plans with the real DDRRT on a one-layer polygon
+   daemon detects it (monitor at 20 Hz), plans with the real DDRRT on a one-layer polygon
    STA map, uploads through the guarded sequence and verifies by read-back. Timed from the
    zenoh put to the verified read-back.
 1. the revision alone: a 30-item mission flown by the SITL
@@ -319,7 +319,29 @@ def _contact_spot(d: Any, mode: str) -> tuple[float, float, float] | None:
 def detect_latency(repeats: int = 10, sta_map: Any = None, mode: str = "waypoint"
                    ) -> dict[str, Any]:
     """Contact published on zenoh → threat → DDRRT → revision verified, through the whole
-    daemon (contact monitor at 10 Hz, planner thread, guarded revision, read-back)."""
+    daemon (contact monitor at 20 Hz, planner thread, guarded revision, read-back).
+
+    Independent trials: each one starts a fresh SITL and daemon, lets the aircraft fly
+    1 + 0.7·k seconds (so the geometry differs), then publishes one obstacle contact."""
+    sta_map = sta_map if sta_map is not None else bench_map()
+    times: list[float] = []
+    after_fallback: list[float] = []
+    results: dict[str, int] = {}
+    for k in range(repeats):
+        name, dt = _one_detection(sta_map, mode, settle_s=1.0 + 0.7 * k)
+        results[name] = results.get(name, 0) + 1
+        if name == "accepted":
+            times.append(dt)
+        elif name == "accepted_after_fallback":
+            after_fallback.append(dt)
+    return {"repeats": repeats, "contact": mode, "results": results,
+            "map_cells": sta_map.n_cells,
+            "median_ms": 1e3 * _percentile(times, 50), "p90_ms": 1e3 * _percentile(times, 90),
+            "max_ms": 1e3 * max(times) if times else math.nan,
+            "after_fallback_median_ms": 1e3 * _percentile(after_fallback, 50)}
+
+
+def _one_detection(sta_map: Any, mode: str, settle_s: float) -> tuple[str, float]:
     import json
     import tempfile
     from dataclasses import replace
@@ -329,13 +351,8 @@ def detect_latency(repeats: int = 10, sta_map: Any = None, mode: str = "waypoint
     from daemon.app import Daemon
     from daemon.config import DaemonConfig, LogsConfig, MavlinkConfig, ZenohConfig
     from daemon.planner_adapter import DdrrtPort
-    from daemon.supervisor import Phase
 
-    sta_map = sta_map if sta_map is not None else bench_map()
-    times: list[float] = []
-    after_fallback: list[float] = []
-    results: dict[str, int] = {}
-    with tempfile.TemporaryDirectory() as tmp, SitlProcess(duration_s=300) as sitl:
+    with tempfile.TemporaryDirectory() as tmp, SitlProcess(duration_s=60) as sitl:
         tmp = os.environ.get("STRATA_BENCH_LOG_DIR", tmp)  # keep the logs if asked
         zport = free_udp_port()
         cfg = replace(DaemonConfig(), vehicle="bench", mavlink=MavlinkConfig(
@@ -365,39 +382,22 @@ def detect_latency(repeats: int = 10, sta_map: Any = None, mode: str = "waypoint
             t_end = time.monotonic() + 15
             while (d.mission is None or d._pose() is None) and time.monotonic() < t_end:
                 time.sleep(0.05)
-            for k in range(repeats):
-                t_end = time.monotonic() + 20
-                while d.state.phase is not Phase.NOMINAL and time.monotonic() < t_end:
-                    time.sleep(0.05)
-                time.sleep(1.0)  # let the aircraft settle on the revised legs
-                spot = _contact_spot(d, mode)
-                if spot is None:
-                    break
-                x, y, alt = spot
-                done.clear()
-                outcome.clear()
-                t0 = time.perf_counter()
-                z.put(f"strata/bench/contacts/in/k{k}", json.dumps(
-                    {"kind": "obstacle", "x_m": x, "y_m": y, "alt_amsl_m": alt}).encode())
-                if not done.wait(15.0):
-                    results["no_upload"] = results.get("no_upload", 0) + 1
-                    continue
-                dt = time.perf_counter() - t0
-                name = outcome[0] if outcome else "unknown"
-                results[name] = results.get(name, 0) + 1
-                if name == "accepted":
-                    times.append(dt)
-                elif name == "accepted_after_fallback":
-                    after_fallback.append(dt)
+            time.sleep(settle_s)
+            spot = _contact_spot(d, mode)
+            if spot is None:
+                return "no_spot", math.nan
+            x, y, alt = spot
+            time.sleep(0.3)  # the zenoh peer link is up long before this
+            t0 = time.perf_counter()
+            z.put("strata/bench/contacts/in/cam", json.dumps(
+                {"kind": "obstacle", "x_m": x, "y_m": y, "alt_amsl_m": alt}).encode())
+            if not done.wait(15.0):
+                return "no_upload", math.nan
+            return (outcome[0] if outcome else "unknown"), time.perf_counter() - t0
         finally:
             z.close()
             stop.set()
             th.join(5.0)
-    return {"repeats": repeats, "contact": mode, "results": results,
-            "map_cells": sta_map.n_cells,
-            "median_ms": 1e3 * _percentile(times, 50), "p90_ms": 1e3 * _percentile(times, 90),
-            "max_ms": 1e3 * max(times) if times else math.nan,
-            "after_fallback_median_ms": 1e3 * _percentile(after_fallback, 50)}
 
 
 def _rss_mb() -> float:

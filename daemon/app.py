@@ -153,14 +153,34 @@ class PlannerWorker:
             self._thread.join(timeout_s)
 
 
+@dataclass(frozen=True)
+class ScaledClock:
+    """The daemon's clock: `source()` × `time_scale`, seconds (`time_scale` 1: the wall
+    clock; N: simulated seconds of a simulator running N × real time)."""
+
+    time_scale: float = 1.0
+    source: Callable[[], float] = time.monotonic
+
+    def __post_init__(self) -> None:
+        if not 0 < self.time_scale <= 100:
+            raise ValueError(f"time_scale must be in (0, 100], got {self.time_scale!r}")
+
+    def __call__(self) -> float:
+        return self.source() * self.time_scale
+
+
 class Daemon:
-    """The companion daemon. `run(stop)` blocks until `stop` is set or `duration_s` passes."""
+    """The companion daemon. `run(stop)` blocks until `stop` is set or `duration_s` passes.
+
+    The clock is `clock` if given, else `ScaledClock(cfg.time_scale)`. `duration_s` is wall
+    seconds: the loop ends after `duration_s × cfg.time_scale` of the daemon's clock.
+    """
 
     def __init__(self, cfg: DaemonConfig, *, planner: sv.PlannerPort | None = None,
-                 sta_map: Any = None, clock: Callable[[], float] = time.monotonic,
+                 sta_map: Any = None, clock: Callable[[], float] | None = None,
                  notifier: Notifier | None = None) -> None:
         self.cfg = cfg
-        self._clock = clock
+        self._clock = clock if clock is not None else ScaledClock(cfg.time_scale)
         self._map = sta_map
         self._planner_port = planner or NoPlanner()
         self._notifier = notifier or Notifier()
@@ -256,7 +276,8 @@ class Daemon:
         return 0
 
     def _loop(self, stop: threading.Event, duration_s: float | None) -> None:
-        t_end = None if duration_s is None else self._clock() + duration_s
+        t_end = None if duration_s is None else \
+            self._clock() + duration_s * self.cfg.time_scale  # wall seconds → daemon clock
         wd = self._notifier.watchdog_period_s
         next_wd = self._clock()
         while not stop.is_set() and self._fatal is None:
@@ -629,4 +650,5 @@ def build_revision(mission: Mission, current_seq: int, d: sv.PlannerDecision, ge
     return make_mission([*mission[:keep], *new, *rest]), keep
 
 
-__all__ = ["Daemon", "DaemonStatistics", "Geo", "NoPlanner", "PlannerWorker", "build_revision"]
+__all__ = ["Daemon", "DaemonStatistics", "Geo", "NoPlanner", "PlannerWorker", "ScaledClock",
+           "build_revision"]

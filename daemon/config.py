@@ -82,6 +82,10 @@ class LogsConfig:
 @dataclass(frozen=True)
 class DaemonConfig:
     vehicle: str = "strata1"
+    # the daemon's clock is monotonic() × time_scale: 1 = wall clock; N follows a simulator
+    # running N × real time (every timeout, staleness, track time and planning budget is
+    # then in simulated seconds)
+    time_scale: float = 1.0
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     map: MapConfig = field(default_factory=MapConfig)
     supervisor: SupervisorSection = field(default_factory=SupervisorSection)
@@ -114,6 +118,7 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "zenoh.publish_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
     "logs.max_bytes": (lambda v: v >= 10_000, ">= 10000"),
     "logs.backups": (lambda v: 0 <= v <= 100, "in 0..100"),
+    "time_scale": (lambda v: 0 < v <= 100, "in (0, 100]"),
     "vehicle": (lambda v: v.replace("_", "").replace("-", "").isalnum(),
                 "letters, digits, '-' or '_' (it is a zenoh key chunk)"),
 }
@@ -199,7 +204,8 @@ def with_overrides(cfg: DaemonConfig, *, connect: str | None = None,
                    map_path: str | None = None, log_dir: str | None = None,
                    vehicle: str | None = None, zenoh_enabled: bool | None = None,
                    zenoh_listen: tuple[str, ...] | None = None,
-                   zenoh_connect: tuple[str, ...] | None = None) -> DaemonConfig:
+                   zenoh_connect: tuple[str, ...] | None = None,
+                   time_scale: float | None = None) -> DaemonConfig:
     """Apply command-line overrides (validated like the file)."""
     src = "command line"
     if connect is not None:
@@ -211,6 +217,8 @@ def with_overrides(cfg: DaemonConfig, *, connect: str | None = None,
         cfg = replace(cfg, logs=replace(cfg.logs, dir=log_dir))
     if vehicle is not None:
         cfg = replace(cfg, vehicle=_coerce("vehicle", vehicle, "", src))
+    if time_scale is not None:
+        cfg = replace(cfg, time_scale=_coerce("time_scale", time_scale, 1.0, src))
     z = cfg.zenoh
     if zenoh_enabled is not None:
         z = replace(z, enabled=zenoh_enabled)

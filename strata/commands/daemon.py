@@ -37,7 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
                    help="zenoh endpoint to connect to (repeatable)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds (tests, demos)")
+                   help="stop after S wall-clock seconds (tests, demos)")
+    p.add_argument("--time-scale", type=float, default=None, metavar="N",
+                   help="the daemon's clock runs at N x the wall clock (0 < N <= 100; default "
+                   "1, or time_scale in the config): follows a simulator run at N x real "
+                   "time, so timeouts, track times and planning budgets are simulated seconds")
     p.set_defaults(func=run)
 
 
@@ -49,7 +53,8 @@ def _config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         cfg, connect=args.connect, map_path=args.map, log_dir=args.log_dir,
         vehicle=args.vehicle, zenoh_enabled=False if args.no_zenoh else None,
         zenoh_listen=tuple(args.zenoh_listen) if args.zenoh_listen else None,
-        zenoh_connect=tuple(args.zenoh_connect) if args.zenoh_connect else None)
+        zenoh_connect=tuple(args.zenoh_connect) if args.zenoh_connect else None,
+        time_scale=args.time_scale)
     if cfg.mavlink.signing_key_file:
         config.read_signing_key(cfg.mavlink.signing_key_file)  # fails here, not mid-flight
     return cfg, path

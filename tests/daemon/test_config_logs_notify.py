@@ -137,3 +137,34 @@ def test_sd_notify_sends_ready_status_watchdog(tmp_path) -> None:
 
 def test_default_config_is_valid() -> None:
     assert DaemonConfig().mavlink.component_id == 195
+
+
+def test_time_scale_key_flag_and_scaled_clock() -> None:
+    from daemon.app import Daemon, ScaledClock
+
+    assert DaemonConfig().time_scale == 1.0
+    cfg = parse("time_scale = 5\n")
+    assert cfg.time_scale == 5.0
+    assert with_overrides(cfg, time_scale=2.5).time_scale == 2.5
+    for bad in ("time_scale = 0\n", "time_scale = -1\n", "time_scale = 101\n"):
+        with pytest.raises(InputFileError, match="time_scale must be in"):
+            parse(bad, "x.toml")
+    with pytest.raises(InputFileError, match="time_scale must be in"):
+        with_overrides(cfg, time_scale=0.0)
+    wall = iter([10.0, 12.0])
+    clock = ScaledClock(6.0, source=lambda: next(wall))
+    assert clock() == 60.0 and clock() == 72.0
+    with pytest.raises(ValueError):
+        ScaledClock(0.0)
+    d = Daemon(with_overrides(DaemonConfig(), time_scale=4.0))
+    assert isinstance(d._clock, ScaledClock) and d._clock.time_scale == 4.0
+    proc = subprocess.run([sys.executable, "-m", "strata", "daemon", "--time-scale", "200",
+                           "--check-config"], capture_output=True, text=True, timeout=60,
+                          check=False)
+    assert proc.returncode != 0 and "time_scale must be in (0, 100]" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "strata", "daemon", "--time-scale", "5",
+                           "--check-config"], capture_output=True, text=True, timeout=60,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["settings"]["time_scale"] == 5.0

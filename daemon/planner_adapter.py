@@ -9,14 +9,19 @@ from the aircraft's cell to the rejoin waypoint's cell (the SDR window), and run
 `DDRRT.solve` toward the mission's own waypoints with the injected stop condition (again
 with the next seed while an attempt fails and the budget lasts). The
 continuation is thinned to mission waypoints by greedy shortcuts, each straight leg checked
-against the same world. The planner's decision trace (ENTER_SDR / REROUTE / LAYER_CHANGE)
-is replayed to the supervisor as progress before the decision — the DDRRT reports its
-trace when `solve` returns, not live.
+against the same world. With intruders, the thinned continuation is checked again in time
+(flown at the request's airspeed: thinning's shortcuts are static checks) against the
+tracks with a margin (`INTRUDER_MARGIN`); when it conflicts, or the DDRRT has no solution,
+`intruder_escape` offers the standard lateral-offset manoeuvre (leave the route at 45° to a
+parallel leg `offset` beside it, fly it past the encounter, rejoin at 45°), checked the same
+way, against the map's free cells and the world. The planner's decision trace (ENTER_SDR /
+REROUTE / LAYER_CHANGE) is replayed to the supervisor as progress before the decision — the
+DDRRT reports its trace when `solve` returns, not live.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -26,6 +31,10 @@ from daemon import supervisor as sv
 OBSTACLE_BOX_HALF_M = 5.0
 MAX_ATTEMPTS = 4
 OBSTACLE_BOX_HEIGHT_M = 50.0
+INTRUDER_MARGIN = 1.25  # checks of the flown polyline use r_safe × this (turns, timing)
+ESCAPE_OFFSETS = (2.0, 1.5, 2.5, 3.0)  # parallel-leg offsets tried, × r_safe
+ESCAPE_LEGS_M = (500.0, 1000.0, 1500.0, 2000.0, 3000.0, 4000.0)  # parallel-leg lengths tried
+ESCAPE_SAMPLE_M = 50.0  # spacing of the free-cell samples along a leg
 
 
 def planner_for(sta_map: Any, cfg: Any) -> sv.PlannerPort:
@@ -153,21 +162,108 @@ class DdrrtPort:
                 progress(phase)
         kinds = {ev.kind for ev in result.events}
         edges = _tree_edges(result)
+        why = ""
         if result.status is not PlanStatus.EXACT or result.path is None:
-            return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
-                                      reason=f"DDRRT {result.status.value} after "
-                                      f"{result.samples} samples ({self.attempts} "
-                                      f"attempt(s))", tree_edges=edges,
-                                      samples=result.samples)
+            why = f"DDRRT {result.status.value} after {result.samples} samples " \
+                  f"({self.attempts} attempt(s))"
+        else:
+            waypoints = thin_path(result.path.poses[:, :3], world)
+            if request.intruders and not intruders_clear(
+                    np.array([request.position, *waypoints, route[j]], dtype=float),
+                    request.intruders, request.airspeed_mps, self._r_safe_m * INTRUDER_MARGIN):
+                why = f"DDRRT path ({len(waypoints)} waypoints) conflicts with an intruder " \
+                      f"once thinned"
+        if why and request.intruders:
+            esc = intruder_escape(request, route, m, layer, world, self._r_safe_m)
+            if esc is not None:
+                wps, k, offset = esc
+                return sv.PlannerDecision(
+                    pid, sv.DecisionKind.REROUTE, waypoints=wps, rejoin_index=k,
+                    replace_current=True, tree_edges=edges, samples=result.samples,
+                    reason=f"intruder escape: {offset:.0f} m offset leg, rejoin route[{k}] "
+                    f"({why})")
+        if why:
+            return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason=why,
+                                      tree_edges=edges, samples=result.samples)
         kind = (sv.DecisionKind.LAYER_CHANGE if EventKind.LAYER_CHANGE in kinds else
                 sv.DecisionKind.REROUTE if EventKind.REROUTE in kinds else
                 sv.DecisionKind.CONTINUATION)
-        waypoints = thin_path(result.path.poses[:, :3], world)
         return sv.PlannerDecision(pid, kind, waypoints=waypoints, rejoin_index=j,
                                   replace_current=True,
                                   reason=f"DDRRT exact after {result.samples} samples, "
                                   f"{len(waypoints)} waypoints, rejoin route[{j}]",
                                   tree_edges=edges, samples=result.samples)
+
+
+def intruders_clear(xyz: np.ndarray,
+                    intruders: Sequence[tuple[sv.Waypoint, tuple[float, float, float]]],
+                    airspeed_mps: float, r_m: float) -> bool:
+    """The polyline `xyz` (N ≥ 2, 3), flown from its first point now at `airspeed_mps`,
+    keeps every constant-velocity intruder (position now, velocity) beyond `r_m`
+    (closest approach per leg, eqs. 2.4.4–2.4.5)."""
+    from planning._collision_intruders import IntruderSet
+
+    if len(xyz) < 2 or not intruders:
+        return True
+    seg = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    t = np.concatenate([[0.0], np.cumsum(seg)]) / max(airspeed_mps, 1.0)
+    iset = IntruderSet(np.array([p for p, _v in intruders], dtype=float),
+                       np.array([v for _p, v in intruders], dtype=float),
+                       np.zeros(len(intruders)), np.full(len(intruders), r_m))
+    return not bool(iset.segments_conflict(xyz[:-1], xyz[1:], t[:-1], t[1:]).any())
+
+
+def intruder_escape(request: sv.PlanRequest, route: np.ndarray, sta_map: Any, layer: int,
+                    world: Any, r_safe_m: float, *, margin: float = INTRUDER_MARGIN,
+                    ) -> tuple[tuple[sv.Waypoint, ...], int, float] | None:
+    """A lateral-offset manoeuvre around intruders: (waypoints, rejoin index into `route`,
+    offset m), or None when no candidate is clear.
+
+    Candidates, shortest first: leave at 45° to a leg parallel to the course, `offset`
+    (ESCAPE_OFFSETS × r_safe) to the left or right, `leg` (ESCAPE_LEGS_M) long, then rejoin
+    the first route waypoint at least `offset` further along (≤ 45° back). A candidate is
+    kept when the polyline from the aircraft through the rejoin waypoint and the next leg of
+    the route keeps every intruder beyond r_safe × `margin` in time (`intruders_clear`), and
+    every leg is in the layer's free cells (sampled) and free in `world` (static).
+    """
+    x, y, alt = request.position
+    p0 = np.array([x, y])
+    u = np.array([np.cos(request.course_rad), np.sin(request.course_rad)])
+    if len(route):
+        d = route[-1, :2] - p0  # the route's general direction ahead, when it has one
+        if np.linalg.norm(d) > 1.0:
+            u = d / np.linalg.norm(d)
+    n = np.array([-u[1], u[0]])
+    along = (route[:, :2] - p0) @ u
+    cands = []
+    for f in ESCAPE_OFFSETS:
+        off = f * r_safe_m
+        for leg in ESCAPE_LEGS_M:
+            for side in (1.0, -1.0):
+                a = p0 + off * u + side * off * n
+                b = a + leg * u
+                ahead = np.flatnonzero(along >= off + leg + off)
+                if ahead.size == 0:
+                    continue
+                k = int(ahead[0])
+                cands.append((off, k, a, b))
+    for off, k, a, b in cands:
+        tail = route[k:k + 2]
+        xyz = np.vstack([[x, y, alt], [a[0], a[1], alt], [b[0], b[1], alt], tail])
+        if not intruders_clear(xyz, request.intruders, request.airspeed_mps,
+                               r_safe_m * margin):
+            continue
+        xy = xyz[:, :2]
+        pts = np.vstack([xy[i] + np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(
+            xy[i + 1] - xy[i]) / ESCAPE_SAMPLE_M) + 1))[:, None] * (xy[i + 1] - xy[i])
+            for i in range(len(xy) - 1)])
+        if not bool(np.all(sta_map.is_free(pts, layer))):
+            continue
+        if not bool(np.all(world.segments_free(xyz[:-1], xyz[1:]))):
+            continue
+        return ((float(a[0]), float(a[1]), float(alt)),
+                (float(b[0]), float(b[1]), float(alt))), k, off
+    return None
 
 
 def thin_path(xyz: np.ndarray, world: Any | None = None) -> tuple[sv.Waypoint, ...]:

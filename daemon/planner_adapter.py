@@ -31,6 +31,7 @@ from daemon import supervisor as sv
 OBSTACLE_BOX_HALF_M = 5.0
 MAX_ATTEMPTS = 4
 OBSTACLE_BOX_HEIGHT_M = 50.0
+INTRUDER_HORIZON_S = 120.0  # an intruder's predicted track (for the rejoin choice), s
 INTRUDER_MARGIN = 1.25  # checks of the flown polyline use r_safe × this (turns, timing)
 ESCAPE_OFFSETS = (2.0, 1.5, 2.5, 3.0)  # parallel-leg offsets tried, × r_safe
 ESCAPE_LEGS_M = (500.0, 1000.0, 1500.0, 2000.0, 3000.0, 4000.0)  # parallel-leg lengths tried
@@ -115,9 +116,12 @@ class DdrrtPort:
         if len(route) == 0:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason="no route ahead")
         obstacles = np.asarray(request.obstacles, dtype=float).reshape(-1, 3)
-        # rejoin past the obstacles and past where each intruder is now (it flies through
-        # the region between): the encounter is behind the rejoin waypoint
-        marks = [obstacles] + [np.asarray([p], dtype=float) for p, _v in request.intruders]
+        # rejoin past the obstacles and past each intruder's predicted track (where it is now
+        # and where it flies over the next INTRUDER_HORIZON_S): the encounter is behind the
+        # rejoin waypoint even when the intruder crosses the route beyond the next waypoint
+        ts = np.linspace(0.0, INTRUDER_HORIZON_S, 25)[:, None]
+        marks = [obstacles] + [np.asarray(p, dtype=float) + ts * np.asarray(v, dtype=float)
+                               for p, v in request.intruders]
         spacing = self._r_safe_m if request.intruders else self._clearance_m
         j = rejoin_index(route, np.vstack(marks), 2.0 * spacing)
         goal = route[j]

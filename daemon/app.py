@@ -440,7 +440,7 @@ class Daemon:
         reason = threat_reason(np.array([pose.x_m, pose.y_m, pose.alt_amsl_m]), route, obs,
                                tracks, r_safe_m=s.r_safe_m, lookahead_m=speed * s.lookahead_s,
                                lookahead_s=s.lookahead_s,
-                               obstacle_clearance_m=s.obstacle_clearance_m)
+                               obstacle_clearance_m=s.obstacle_clearance_m, speed_mps=speed)
         if reason is not None:
             self._last_threat_s = now
             if not self.state.threat or self.state.phase is sv.Phase.NOMINAL:

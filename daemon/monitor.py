@@ -4,7 +4,12 @@ This is the daemon's PDR watch of issue 6 ("NOMINAL: following the mission, PDR 
 the next legs against contacts"): obstacle points closer than the safety radius to the
 polyline from the aircraft through the next waypoints (up to a look-ahead distance), or an
 intruder track whose closest approach (eqs. 2.4.4–2.4.5) falls inside r_safe within the
-look-ahead time. Vectorised over points and legs (numpy), pure.
+look-ahead time. With the own speed given, the closest approach is taken against the legs
+ahead flown in time at that speed (`legs_closest_approach`), not against a straight line at
+the current velocity: the aircraft follows its route, and a revised route that turns away
+from an intruder must not read as still threatened while the aircraft is in the turn (the
+straight-line CPA re-triggered the planner on every detour). Vectorised over points and
+legs (numpy), pure.
 """
 
 from __future__ import annotations
@@ -47,12 +52,37 @@ def legs_ahead(position: np.ndarray, route: Sequence[Sequence[float]],
     return np.array(pts)
 
 
+def legs_closest_approach(polyline: np.ndarray, speed_mps: float, intruder_m: np.ndarray,
+                          intruder_mps: np.ndarray) -> tuple[float, float]:
+    """(miss distance m, time s) of the closest approach of a constant-velocity intruder
+    (position now, velocity) to the own aircraft flying `polyline` (M ≥ 2, 3) from its first
+    point now at `speed_mps` (eqs. 2.4.4–2.4.5 per leg, each leg's τ clamped to the leg)."""
+    a, b = polyline[:-1], polyline[1:]
+    seg = np.linalg.norm(b - a, axis=1)
+    v = max(speed_mps, 1e-3)
+    t0 = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / v
+    dt = seg / v
+    moving = dt > 1e-9
+    own_v = np.where(moving[:, None], (b - a) / np.where(moving, dt, 1.0)[:, None], 0.0)
+    r0 = a - (np.asarray(intruder_m, float)[None, :] + t0[:, None] * intruder_mps)
+    c = own_v - np.asarray(intruder_mps, float)[None, :]
+    cc = np.einsum("ij,ij->i", c, c)
+    tau = np.where(cc > 1e-12, -np.einsum("ij,ij->i", r0, c) / np.maximum(cc, 1e-12), 0.0)
+    tau = np.clip(tau, 0.0, dt)
+    miss = np.linalg.norm(r0 + tau[:, None] * c, axis=1)
+    k = int(np.argmin(miss))
+    return float(miss[k]), float(t0[k] + tau[k])
+
+
 def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
                   obstacles: np.ndarray, tracks: Sequence[Track], *, r_safe_m: float,
                   lookahead_m: float, lookahead_s: float,
-                  obstacle_clearance_m: float | None = None) -> str | None:
+                  obstacle_clearance_m: float | None = None,
+                  speed_mps: float | None = None) -> str | None:
     """Why the legs ahead are threatened, or None. Obstacle points count within
-    `obstacle_clearance_m` (default `r_safe_m`), intruders by their CPA against `r_safe_m`."""
+    `obstacle_clearance_m` (default `r_safe_m`), intruders by their CPA against `r_safe_m`:
+    with `speed_mps`, against the legs ahead flown at that speed (within `lookahead_s`);
+    without, against the straight line at the current velocity (`Track.cpa`)."""
     clearance = r_safe_m if obstacle_clearance_m is None else obstacle_clearance_m
     poly = legs_ahead(position, route, lookahead_m)
     if len(obstacles):
@@ -63,6 +93,15 @@ def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
                    f"ahead (closest {float(d.min()):.0f} m)"
     for tr in tracks:
         cpa = tr.cpa
+        if speed_mps is not None:
+            rng = float(np.linalg.norm(tr.position - np.asarray(position, dtype=float)))
+            if rng < r_safe_m:
+                return f"intruder {tr.key}: range {rng:.0f} m"
+            legs = legs_ahead(position, route, speed_mps * lookahead_s)
+            miss, t = legs_closest_approach(legs, speed_mps, tr.position, tr.velocity)
+            if miss < r_safe_m and t <= lookahead_s:
+                return f"intruder {tr.key}: CPA {miss:.0f} m in {t:.1f} s on the legs ahead"
+            continue
         if cpa is None:
             continue
         if cpa.range_m < r_safe_m or (0 <= cpa.tau_s <= lookahead_s and

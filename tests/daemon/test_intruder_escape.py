@@ -75,3 +75,28 @@ def test_no_escape_in_a_corridor_narrower_than_r_safe() -> None:
                                shapely.box(300, -1000, 3000, 9000)])
     m = _map(hills)
     assert intruder_escape(req, np.asarray(req.route), m, 0, _Free(), R_SAFE_M) is None
+
+
+def test_monitor_judges_intruders_on_the_legs_flown_in_time() -> None:
+    from daemon.contacts import Track
+    from daemon.monitor import legs_closest_approach, threat_reason
+
+    # an intruder 3 km ahead, head-on on the route: conflict in 50 s on the legs
+    legs = np.array([[0.0, 0.0, 700.0], [0.0, 3000.0, 700.0]])
+    miss, t = legs_closest_approach(legs, V_MPS, np.array([0.0, 3000.0, 700.0]),
+                                    np.array([0.0, -V_MPS, 0.0]))
+    assert miss < 1.0 and abs(t - 50.0) < 0.1
+    track = Track("icao:1", 0.0, 3000.0, 700.0, 0.0, -V_MPS, 0.0, 0.0, 5)
+    kw = dict(r_safe_m=R_SAFE_M, lookahead_m=1800.0, lookahead_s=60.0)
+    route = [(0.0, 3000.0, 700.0)]
+    assert "on the legs ahead" in threat_reason(np.array([0.0, 0.0, 700.0]), route,
+                                                np.zeros((0, 3)), [track], speed_mps=V_MPS,
+                                                **kw)
+    # the revised route turns 1 km east at once: the straight line at the current velocity
+    # (north) would still meet the intruder; the legs flown do not
+    east = [(1000.0, 1000.0, 700.0), (1000.0, 4000.0, 700.0)]
+    assert threat_reason(np.array([0.0, 0.0, 700.0]), east, np.zeros((0, 3)), [track],
+                         speed_mps=V_MPS, **kw) is None
+    near = Track("icao:2", 300.0, 0.0, 700.0, 0.0, 0.0, 0.0, 0.0, 5)
+    assert "range 300 m" in threat_reason(np.array([0.0, 0.0, 700.0]), east,
+                                          np.zeros((0, 3)), [near], speed_mps=V_MPS, **kw)

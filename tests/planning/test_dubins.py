@@ -155,9 +155,12 @@ def test_every_word_matches_the_independent_geometry(s, g, r) -> None:
         assert cands is not None, f"{word.name} exists here but not in the reference"
         err = min(abs(path.length_m - c) for c in cands)
         sweeps = [x / r for x in (path.segment_lengths_m[0], path.segment_lengths_m[2])]
-        if err > 1e-6 * max(1.0, r) and min(sweeps) < 1e-8:
-            # At the snapping threshold an arc of 2π − ε and one of 0 are both right.
-            err = min(abs(abs(path.length_m - c) - 2 * math.pi * r) for c in cands)
+        degenerate = any(w < 1e-8 or w > 2 * math.pi - 1e-8 for w in sweeps)
+        if err > 1e-6 * max(1.0, r) and degenerate:
+            # At the snapping threshold an arc of 2π − ε and one of 0 are both right, for
+            # either arc or both (the lengths then differ by one or two full turns).
+            err = min(abs(abs(path.length_m - c) - k * 2 * math.pi * r)
+                      for c in cands for k in (1, 2))
         assert err < 1e-6 * max(1.0, r), word
     for name in ("LSL", "RSR", "LSR", "RSL"):  # CSC words exist iff the geometry allows them
         if name in ref and min(ref[name]) > 0:

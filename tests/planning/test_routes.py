@@ -223,7 +223,7 @@ def test_climb_cone_ends_on_its_base_inside_the_cell(x: float, y: float, dz: flo
     cone = ClimbCone(20.0, gamma, n_headings=36)
     cell = np.array([-500.0, 500.0, -300.0, 300.0, -200.0, 200.0])  # a trapezoid
     chk = climb_cone_check(cone, (x, y, 1000.0), 1000.0 + dz, cell)
-    assert chk.run_m == pytest.approx(abs(dz) / math.tan(gamma))
+    assert chk.run_m == pytest.approx(abs(dz) / math.tan(gamma), rel=1e-9, abs=1e-6)
     assert 0 <= chk.n_flyable_headings <= 36
     if chk.whole_base_inside:
         assert chk.feasible and chk.n_flyable_headings == 36

@@ -32,6 +32,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--turn-radius", type=float, default=250.0, help="m")
     p.add_argument("--stock", action="store_true", help="the stock planner_for() port")
     p.add_argument("--no-zenoh", action="store_true", help="do not open a zenoh session")
+    p.add_argument("--time-scale", type=float, default=None,
+                   help="daemon clock = wall clock x N (the SITL's speed-up)")
     args = p.parse_args(argv)
 
     from daemon import config
@@ -44,7 +46,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg, _ = config.load(args.config)
         cfg = config.with_overrides(cfg, connect=args.connect, map_path=args.map,
                                     log_dir=args.log_dir,
-                                    zenoh_enabled=False if args.no_zenoh else None)
+                                    zenoh_enabled=False if args.no_zenoh else None,
+                                    time_scale=args.time_scale)
         sta_map = None
         if cfg.map.path:
             from sta_maps.io import load

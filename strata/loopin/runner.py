@@ -687,7 +687,10 @@ def fly(prep: Prepared, out: Path, *, speedup: float, timeout_s: float,
         daemon_cmd = [sys.executable, "-m", "strata.loopin.daemon_main", "--config",
                       str(prep.daemon_toml), "--connect", f"udpout:127.0.0.1:{daemon_port}",
                       "--log-dir", str(out / "daemon"), "--duration", f"{wall_budget:.0f}",
-                      "--airspeed", f"{r.airspeed_mps:g}", "--turn-radius", f"{turn_r:.1f}"]
+                      "--airspeed", f"{r.airspeed_mps:g}", "--turn-radius", f"{turn_r:.1f}",
+                      # The daemon's clock runs at the SITL's pace, so its timeouts, intruder
+                      # tracks and planning deadlines are in simulated seconds.
+                      "--time-scale", f"{speedup:g}"]
         if sc.stock_planner:
             daemon_cmd.append("--stock")
         zport = free_tcp_port() if record_zenoh else None

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from daemon.config import SupervisorSection
 from strata.loopin import Outcome, load_scenario, run_loaded
 
 pytestmark = pytest.mark.network
@@ -25,15 +26,12 @@ NEEDS_DEM = {"narrow_canyon": "grand_canyon"}
 # Known failures of the parts under test (docs/scenarios.md, "Known limits"); not strict, so
 # a fixed daemon or DDRRT shows up as XPASS.
 KNOWN = {
-    "crossing_intruder": "daemon: intruder tracks and plans run on the daemon's wall clock "
-                         "while the SITL runs 6x: thrashing continuations, truth collision "
-                         "(at 1x: no collision, 193 m, but 360 uploads and a fallback)",
-    "head_on_intruder": "daemon: same clock mismatch; at 1x it falls back safely instead",
-    "hidden_obstacle": "DDRRT: no in-layer detour around a small mast (SDR window of one "
-                       "cell), layer changes or km-long detours that run out of time",
     "wall_layer_change": "DDRRT/daemon: the layer change is found but the revised legs "
                          "re-trigger the threat; replans from the loiter fail",
 }
+# Intruder scenarios must keep the daemon's separation radius (0.25 nm), not merely avoid a
+# ground-truth collision.
+R_SAFE_M = SupervisorSection().r_safe_m
 
 
 def test_the_suite_covers_issue_7() -> None:
@@ -55,6 +53,8 @@ def test_scenario(path: Path, tmp_path: Path) -> None:
                                Outcome.NO_ROUTE), msg
     assert res.sitl_rc in (0, 130), msg  # 130: stopped by SIGTERM once at the goal
     assert res.collisions == 0, msg
+    if "intruder" in path.stem:
+        assert res.min_clearance_m > R_SAFE_M, msg
     if not res.reached_goal:
         assert res.fallbacks >= 1, msg  # never silently lost: a declared fallback
     assert (tmp_path / sc.name / "sitl" / "flight_summary.json").exists()

@@ -25,8 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from strata.errors import InputFileError
-
 
 @dataclass(frozen=True)
 class LocalFrame:
@@ -82,39 +80,12 @@ class TerrainSampling(enum.Enum):
 
 
 def open_raster(path: Path, crs: str | None = None):  # type: ignore[no-untyped-def]
-    """(elevation float64 with NaN nodata, affine transform, CRS) of the raw DEM file."""
-    import rasterio
-    from rasterio.crs import CRS
-    from rasterio.errors import CRSError, RasterioIOError
+    """(elevation float64 with NaN nodata, affine transform, CRS) of the raw DEM file, as
+    stored: no resampling, so the truth samples the real posts."""
+    from sta_maps.terrain import read_raw
 
-    if not path.is_file():
-        raise InputFileError(f"{path}: no such DEM file")
-    try:
-        if path.suffix.lower() == ".npz":
-            from sta_maps.terrain import _open_npz
-
-            ds = _open_npz(path)
-        else:
-            ds = rasterio.open(path)
-    except RasterioIOError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "unreadable"
-        raise InputFileError(f"{path}: not a raster GDAL can read ({first})") from None
-    with ds:
-        src_crs = ds.crs
-        if crs is not None:
-            try:
-                src_crs = CRS.from_user_input(crs)
-            except CRSError:
-                raise InputFileError(f"{path}: crs '{crs}' is not a CRS") from None
-        if src_crs is None:
-            raise InputFileError(f"{path}: the raster has no CRS; give dem.crs in the scenario")
-        band = ds.read(1, masked=True)
-        elev = np.ma.asarray(band).astype(np.float64).filled(np.nan)
-        transform = ds.transform
-    elev[~np.isfinite(elev) | (elev < -500.0) | (elev > 9000.0)] = np.nan
-    if np.all(np.isnan(elev)):
-        raise InputFileError(f"{path}: the raster holds no valid elevation")
-    return elev, transform, src_crs
+    raw = read_raw(path, crs, crs_hint="give dem.crs in the scenario")
+    return raw.elev_amsl_m, raw.transform, raw.crs
 
 
 class TerrainTruth:

@@ -222,6 +222,64 @@ def _open_npz(path: Path):  # type: ignore[no-untyped-def]
     return mem.open()
 
 
+@dataclass(frozen=True)
+class RawRaster:
+    """A DEM file's first band as stored: float64 elevation (m AMSL, NaN = nodata or absurd),
+    its affine transform (pixel → source CRS), the source CRS and bounds. No resampling."""
+
+    elev_amsl_m: np.ndarray
+    transform: object
+    crs: object
+    bounds: tuple[float, float, float, float]
+
+
+CRS_HINT = "say which with --crs (e.g. --crs EPSG:4326)"
+
+
+def read_raw(path: Path, crs: str | None = None, *, crs_hint: str = CRS_HINT) -> RawRaster:
+    """Open any GDAL raster or the matplotlib npz sample and read its elevation band.
+
+    `crs` overrides (or supplies) the raster's CRS; `crs_hint` ends the error raised when
+    there is none. Every failure is one `InputFileError`/`UserError` line naming the file.
+    Shared by the map builder and the SITL's terrain truth (which samples it raw).
+    """
+    import rasterio
+    from rasterio.crs import CRS
+    from rasterio.errors import CRSError, RasterioIOError
+
+    if not path.exists():
+        raise InputFileError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputFileError(f"{path}: is a directory, not a DEM")
+    try:
+        ds = _open_npz(path) if path.suffix.lower() == ".npz" else rasterio.open(path)
+    except RasterioIOError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "unreadable"
+        raise InputFileError(f"{path}: not a raster GDAL can read ({first})") from None
+    with ds:
+        src_crs = ds.crs
+        if crs is not None:
+            try:
+                src_crs = CRS.from_user_input(crs)
+            except CRSError:
+                raise UserError(f"crs '{crs}': not a coordinate reference system") from None
+        if src_crs is None:
+            raise InputFileError(f"{path}: the raster has no CRS; {crs_hint}")
+        if ds.count < 1 or ds.width < 2 or ds.height < 2:
+            raise InputFileError(f"{path}: raster is smaller than 2 x 2 posts")
+        try:
+            band = ds.read(1, masked=True)
+        except Exception as exc:  # rasterio raises several types for corrupt blocks
+            raise InputFileError(f"{path}: cannot read elevation band ({exc})") from None
+        elev = np.ma.asarray(band).astype(np.float64).filled(np.nan)
+        transform, bounds = ds.transform, tuple(ds.bounds)
+    # Absurd values are nodata, not terrain (SRTM voids, int16 fill values).
+    elev[~np.isfinite(elev) | (elev < -500.0) | (elev > 9000.0)] = np.nan
+    if np.all(np.isnan(elev)):
+        raise InputFileError(f"{path}: the raster holds no valid elevation")
+    return RawRaster(elev, transform, src_crs, bounds)  # type: ignore[arg-type]
+
+
 def _parse_bounds(text: str) -> tuple[float, float, float, float]:
     try:
         w, s, e, n = (float(v) for v in text.split(","))
@@ -241,87 +299,57 @@ def read_dem(path: str | os.PathLike[str], *, crs: str | None = None,
     WGS84 box (W,S,E,N degrees), `resolution_m` overrides the target post spacing (default:
     the source's ground spacing at its centre). Raises `InputFileError` naming the file.
     """
-    import rasterio
-    from rasterio.crs import CRS
-    from rasterio.errors import CRSError, RasterioIOError
     from rasterio.warp import Resampling, reproject, transform_bounds
 
     p = Path(path)
-    if not p.exists():
-        raise InputFileError(f"{p}: no such file")
-    if p.is_dir():
-        raise InputFileError(f"{p}: is a directory, not a DEM")
-    try:
-        ds = _open_npz(p) if p.suffix.lower() == ".npz" else rasterio.open(p)
-    except RasterioIOError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "unreadable"
-        raise InputFileError(f"{p}: not a raster GDAL can read ({first})") from None
-    with ds:
-        src_crs = ds.crs
-        if crs is not None:
-            try:
-                src_crs = CRS.from_user_input(crs)
-            except CRSError:
-                raise UserError(f"--crs '{crs}': not a coordinate reference system") from None
-        if src_crs is None:
-            raise InputFileError(
-                f"{p}: the raster has no CRS; say which with --crs (e.g. --crs EPSG:4326)")
-        if ds.count < 1 or ds.width < 2 or ds.height < 2:
-            raise InputFileError(f"{p}: raster is smaller than 2 x 2 posts")
-        try:
-            band = ds.read(1, masked=True)
-        except Exception as exc:  # rasterio raises several types for corrupt blocks
-            raise InputFileError(f"{p}: cannot read elevation band ({exc})") from None
-        src = np.ma.asarray(band).astype(np.float32).filled(np.nan)
-        src[~np.isfinite(src)] = np.nan
-        # Absurd values are nodata, not terrain (SRTM voids, int16 fill values).
-        src[(src < -500.0) | (src > 9000.0)] = np.nan
-        if np.all(np.isnan(src)):
-            raise InputFileError(f"{p}: the raster holds no valid elevation")
-        w, s, e, n = transform_bounds(src_crs, "EPSG:4326", *ds.bounds)
-        if not (-180.0 <= w < e <= 180.0 and -90.0 <= s < n <= 90.0):
-            raise InputFileError(
-                f"{p}: bounds {w:.4f},{s:.4f},{e:.4f},{n:.4f} are not on Earth in CRS "
-                f"{src_crs.to_string()} (wrong --crs?)")
-        if bounds is not None:
-            bw, bs, be, bn = _parse_bounds(bounds) if isinstance(bounds, str) else bounds
-            w, s, e, n = max(w, bw), max(s, bs), min(e, be), min(n, bn)
-            if not (w < e and s < n):
-                raise UserError(f"--bounds {bounds}: does not overlap the DEM {p.name}")
-        frame = Frame.at(0.5 * (s + n), 0.5 * (w + e))
-        # Target grid: the frame's UTM zone, covering the (cropped) extent.
-        xs, ys = frame.from_lonlat(np.array([w, e, e, w, 0.5 * (w + e), 0.5 * (w + e)]),
-                                   np.array([s, s, n, n, s, n]))
-        # Source ground spacing at the centre, from the source transform.
-        if resolution_m is None:
-            resolution_m = _ground_spacing_m(ds.transform, src_crs, frame, ds.width, ds.height)
-        if not (0.5 <= resolution_m <= 5000.0):
-            raise UserError(f"resolution {resolution_m} m is out of range 0.5 … 5000")
-        res = float(resolution_m)
-        xmin, xmax = float(np.max(xs[[0, 3]])), float(np.min(xs[[1, 2]]))
-        ymin, ymax = float(np.max(ys[[0, 1, 4]])), float(np.min(ys[[2, 3, 5]]))
-        nx = math.floor((xmax - xmin) / res) + 1
-        ny = math.floor((ymax - ymin) / res) + 1
-        if nx < 2 or ny < 2:
-            raise UserError(f"{p}: the cropped extent is smaller than 2 x 2 posts")
-        from rasterio.transform import from_origin
+    raw = read_raw(p, crs)
+    src_crs = raw.crs
+    src = raw.elev_amsl_m.astype(np.float32)
+    w, s, e, n = transform_bounds(src_crs, "EPSG:4326", *raw.bounds)
+    if not (-180.0 <= w < e <= 180.0 and -90.0 <= s < n <= 90.0):
+        raise InputFileError(
+            f"{p}: bounds {w:.4f},{s:.4f},{e:.4f},{n:.4f} are not on Earth in CRS "
+            f"{src_crs.to_string()} (wrong --crs?)")
+    if bounds is not None:
+        bw, bs, be, bn = _parse_bounds(bounds) if isinstance(bounds, str) else bounds
+        w, s, e, n = max(w, bw), max(s, bs), min(e, be), min(n, bn)
+        if not (w < e and s < n):
+            raise UserError(f"--bounds {bounds}: does not overlap the DEM {p.name}")
+    frame = Frame.at(0.5 * (s + n), 0.5 * (w + e))
+    # Target grid: the frame's UTM zone, covering the (cropped) extent.
+    xs, ys = frame.from_lonlat(np.array([w, e, e, w, 0.5 * (w + e), 0.5 * (w + e)]),
+                               np.array([s, s, n, n, s, n]))
+    # Source ground spacing at the centre, from the source transform.
+    if resolution_m is None:
+        resolution_m = _ground_spacing_m(raw.transform, src_crs, frame, src.shape[1],
+                                         src.shape[0])
+    if not (0.5 <= resolution_m <= 5000.0):
+        raise UserError(f"resolution {resolution_m} m is out of range 0.5 … 5000")
+    res = float(resolution_m)
+    xmin, xmax = float(np.max(xs[[0, 3]])), float(np.min(xs[[1, 2]]))
+    ymin, ymax = float(np.max(ys[[0, 1, 4]])), float(np.min(ys[[2, 3, 5]]))
+    nx = math.floor((xmax - xmin) / res) + 1
+    ny = math.floor((ymax - ymin) / res) + 1
+    if nx < 2 or ny < 2:
+        raise UserError(f"{p}: the cropped extent is smaller than 2 x 2 posts")
+    from rasterio.transform import from_origin
 
-        # Target pixel (i, j) is centred on the post; rows written north-first then flipped.
-        dst_transform = from_origin(frame.origin_e_m + xmin - res / 2,
-                                    frame.origin_n_m + ymin + (ny - 1) * res + res / 2, res, res)
-        dst = np.full((ny, nx), np.nan, dtype=np.float32)
-        reproject(src, dst, src_transform=ds.transform, src_crs=src_crs, src_nodata=np.nan,
-                  dst_transform=dst_transform, dst_crs=frame.crs, dst_nodata=np.nan,
+    # Target pixel (i, j) is centred on the post; rows written north-first then flipped.
+    dst_transform = from_origin(frame.origin_e_m + xmin - res / 2,
+                                frame.origin_n_m + ymin + (ny - 1) * res + res / 2, res, res)
+    dst = np.full((ny, nx), np.nan, dtype=np.float32)
+    reproject(src, dst, src_transform=raw.transform, src_crs=src_crs, src_nodata=np.nan,
+              dst_transform=dst_transform, dst_crs=frame.crs, dst_nodata=np.nan,
+              resampling=Resampling.max)
+    # Nodata spreads: a target post touching any source nodata is nodata.
+    holes = np.isnan(src).astype(np.uint8)
+    if holes.any():
+        hole_dst = np.zeros((ny, nx), dtype=np.uint8)
+        reproject(holes, hole_dst, src_transform=raw.transform, src_crs=src_crs,
+                  dst_transform=dst_transform, dst_crs=frame.crs,
                   resampling=Resampling.max)
-        # Nodata spreads: a target post touching any source nodata is nodata.
-        holes = np.isnan(src).astype(np.uint8)
-        if holes.any():
-            hole_dst = np.zeros((ny, nx), dtype=np.uint8)
-            reproject(holes, hole_dst, src_transform=ds.transform, src_crs=src_crs,
-                      dst_transform=dst_transform, dst_crs=frame.crs,
-                      resampling=Resampling.max)
-            dst[hole_dst > 0] = np.nan
-        src_crs_text = src_crs.to_string()
+        dst[hole_dst > 0] = np.nan
+    src_crs_text = src_crs.to_string()
     elev = np.ascontiguousarray(dst[::-1])
     return Terrain(
         elev_amsl_m=elev, x0_m=xmin, y0_m=ymin, dx_m=res, dy_m=res, frame=frame,

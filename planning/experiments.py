@@ -17,6 +17,9 @@ the collision world and of the map's inflation.
 - `wall_case()`: two layers; an unmapped wall across the lower layer (every lower route is
   blocked) so the DDRRT must climb to the upper one.
 - `easy_case()`: the DESIGN.md OMPL anchor: 10 km world, four boxes, no surprise.
+- `jacksboro_case()`: the `strata demo` map (embedded Jacksboro DEM), a 3 km leg inside one
+  long cell narrower than the turn radius, an unmapped 30 m mast half-way (the SDR window of
+  the source is that one cell: no room for a detour).
 
 Runners take an injected `clock` (the command passes `time.perf_counter`); nothing here
 sleeps or reads the wall clock itself.
@@ -244,6 +247,51 @@ def _canyon_endpoints(m: StaMap, lo_m: float = 8000.0, hi_m: float = 12000.0
                     world.layer_segments_free(c[i][None], c[j][None], 0)[0]):
                 return int(i), int(j)
     raise ValueError("no pair of large cells 8–12 km apart without line of sight")
+
+
+def jacksboro_case(layer: int = 2, leg_m: float = 3000.0, mast_radius_m: float = 30.0,
+                   turn_radius_m: float = 250.0, step_s: float | None = 2.0) -> Case:
+    """A route leg inside one long thin cell of the embedded Jacksboro map (the `strata demo`
+    map: 5 layers, clearance 30 m, r = 15 m; layer 2 holds the demo's 775 m cruise) with an
+    unmapped 30 m mast half-way: the start, the rejoin waypoint and the mast share a cell
+    narrower than the turn radius, so the source's SDR window (that one cell) has no room for
+    a detour (issue 5, S2 weakness 1). The cell is the first, by index, narrower than R and
+    at least 2·leg long whose surroundings (±R, ±2R across the leg) are free."""
+    from planning.collision import CollisionWorld
+    from sta_maps.dem import auto_layers, build
+    from sta_maps.model import XL, XR, YBL, YBR, YTL, YTR
+    from sta_maps.terrain import read_dem, sample_path
+
+    terrain = read_dem(sample_path("jacksboro"))
+    m = build(terrain, auto_layers(terrain, clearance_m=30.0, count=5), clearance_m=30.0,
+              radius_m=15.0, provenance={"sample": "jacksboro"})
+    world = CollisionWorld.from_map(m)
+    g = m.cell_geom
+    la = m.layers[layer]
+    alt = 0.5 * (la.z_lo_m + la.z_hi_m)
+    sl = m.layer_cells(layer)
+    r = turn_radius_m
+    for c in range(sl.start, sl.stop):
+        width = float(g[c, XR] - g[c, XL])
+        y_lo, y_hi = float(max(g[c, YBL], g[c, YBR])), float(min(g[c, YTL], g[c, YTR]))
+        if not (0.25 * r < width < r and y_hi - y_lo >= 2.0 * leg_m):
+            continue
+        x_mid = 0.5 * float(g[c, XL] + g[c, XR])
+        y0 = 0.5 * (y_lo + y_hi) - 0.5 * leg_m
+        ys = np.linspace(y0, y0 + leg_m, 31)
+        probe = np.array([[x_mid + dx, y] for dx in (-2 * r, -r, 0.0, r, 2 * r) for y in ys])
+        if not bool(world.layer_points_free(probe, layer).all()):
+            continue
+        goal = (x_mid, y0 + leg_m)
+        mast = shapely.Point(x_mid, y0 + 0.5 * leg_m).buffer(mast_radius_m, quad_segs=16)
+        st = AircraftState(x_mid, y0, alt, math.pi / 2, 0.0)
+        return Case("jacksboro_cell", m, layer, st, goal, (c,), np.array([goal]),
+                    (Unmapped(mast, 0.0, 5000.0),), 15.0, airspeed_mps=30.0,
+                    turn_radius_m=turn_radius_m, step_s=step_s,
+                    description=f"Jacksboro layer {layer}, a {leg_m:.0f} m leg inside cell "
+                                f"{c} ({width:.0f} m wide), unmapped {mast_radius_m:.0f} m "
+                                "mast half-way")
+    raise ValueError(f"no long thin free cell on layer {layer} of the Jacksboro map")
 
 
 def wall_case(radius_m: float = 50.0) -> Case:

@@ -150,6 +150,17 @@ class DdrrtParams:
     sdr_min_window_area_m2: float | None = None
     sdr_min_branches: int = 20
     sdr_turn_disc_cap: float | None = 2.0  # B2 (ours): ≤ k seeds per π R² of the window
+    # Lateral window (ours): when the window is narrower than `sdr_lateral_span_r`·R across
+    # the direction to the target (one long thin cell of a vertical decomposition), the
+    # cells portal-adjacent to it join it (nearest first, at most `sdr_lateral_max_cells`)
+    # and SDR samples them within a box around the threat; False is the source's window.
+    sdr_lateral: bool = True
+    sdr_lateral_span_r: float = 4.0
+    sdr_lateral_max_cells: int = 24
+    # Sight breach (ours): in a window with no next cell to breach into (the target's own
+    # cell), a new SDR node with a free straight line to the active waypoint roots a new tree
+    # and hands back to PDR at 100 % (one motion query per new node).
+    sdr_sight_breach: bool = True
     budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5
@@ -263,6 +274,9 @@ class _Run:
     seq_id: int = 0
     sdr_retries: int = 0
     goal_extended: set[tuple[int, int, int]] = field(default_factory=set)
+    lateral: tuple[int, ...] = ()  # cells added beside the SDR window (ours)
+    sdr_box: tuple[float, float, float, float, float, float] | None = None
+    # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
 
 
 _DECISIONS = frozenset({EventKind.SDR_BREACHED, EventKind.REROUTE, EventKind.LAYER_CHANGE,
@@ -473,12 +487,14 @@ class DDRRT:
             nxt = run.route[min(run.route_pos + 1, len(run.route) - 1)]
             window = (cell, nxt) if cell >= 0 and cell != nxt else (nxt,)
             behind = ()
+        run.lateral, run.sdr_box = self._lateral_cells(run, tuple(behind) + tuple(window),
+                                                       safe_xy)
         layer = self.sta_map.layers[run.layer]
         base = (self.params.total_samples if self.params.budget_base is BudgetBase.TOTAL
                 else self.params.total_samples - run.samples)
         radius = getattr(self.checker, "radius_m", None) if self.params.budget_disc_cap else None
-        run.budget = compute_sdr_budget(self.sta_map.cell_area_m2, window, layer.free_area_m2,
-                                        max(base, 1), radius)
+        run.budget = compute_sdr_budget(self.sta_map.cell_area_m2, window + run.lateral,
+                                        layer.free_area_m2, max(base, 1), radius)
         # Ours: at least one seed per turning disc (π R²) of the window and at least
         # `sdr_min_branches`, because B4's share of the whole layer shrinks with the map
         # (0.7 % of 2000 seeds for two cells of a 263 km² canyon layer is 13 seeds).
@@ -500,8 +516,75 @@ class DDRRT:
         run.active_tree = int(run.forest.tree[run.last_safe_node])
         self._event(run, Event(EventKind.ENTER_SDR, run.samples,
                                 f"bias {run.bias.pct} % ≤ {run.bias.rule.sdr_threshold_pct} %: "
-                                f"SDR in cells {list(window)}; {run.budget.describe()}",
-                                window, run.budget))
+                                f"SDR in cells {list(window)}"
+                                + (f" + {len(run.lateral)} lateral" if run.lateral else "")
+                                + f"; {run.budget.describe()}", window, run.budget))
+
+    def _neighbours(self, cells: set[int]) -> np.ndarray:
+        """Cells sharing a portal with any of `cells` (same layer), not in `cells`."""
+        assert self.sta_map is not None
+        pc = self.sta_map.portal_cells
+        idx = np.fromiter(cells, dtype=np.int64)
+        a_in, b_in = np.isin(pc[:, 0], idx), np.isin(pc[:, 1], idx)
+        out = np.unique(np.concatenate([pc[a_in & ~b_in, 1], pc[b_in & ~a_in, 0]]))
+        return out
+
+    def _lateral_cells(self, run: _Run, cells: tuple[int, ...], safe_xy: np.ndarray
+                       ) -> tuple[tuple[int, ...], tuple[float, float, float, float, float,
+                                                         float] | None]:
+        """Ours: grow the SDR window across the direction to the target (C_safe → active
+        waypoint) with portal-adjacent cells, nearest to C_safe's node first, until it spans
+        `sdr_lateral_span_r`·R across that direction (room for a detour around the threat),
+        no neighbour is left, or `sdr_lateral_max_cells` were added. Returns the added cells
+        and the sampling box (origin, unit direction, along-route extent, across half-width):
+        along from −2R to min(distance to the target, 8R) + 2R, across ±span/2·…, so the
+        seeds stay near the threat even when the cells are kilometres long."""
+        p = self.params
+        r = p.turn_radius_m or 0.0
+        if not p.sdr_lateral or r <= 0 or self.sta_map is None:
+            return (), None
+        d = np.asarray(run.seq.target, float) - safe_xy
+        dist = float(np.hypot(d[0], d[1]))
+        if dist < 1e-6:
+            h = float(run.forest.pose[run.last_safe_node, PSI])
+            d, dist = np.array([math.cos(h), math.sin(h)]), 1.0
+        u = d / dist
+        n = np.array([-u[1], u[0]])
+        geom = self.sta_map.cell_geom
+        need = p.sdr_lateral_span_r * r
+
+        def corners(cs: list[int]) -> np.ndarray:
+            g = geom[cs]
+            return np.concatenate([np.column_stack([g[:, 0], g[:, 2]]),
+                                   np.column_stack([g[:, 0], g[:, 3]]),
+                                   np.column_stack([g[:, 1], g[:, 4]]),
+                                   np.column_stack([g[:, 1], g[:, 5]])])
+
+        def span(cs: list[int]) -> float:
+            q = corners(cs) @ n
+            return float(q.max() - q.min())
+
+        have = list(cells)
+        if span(have) >= need:
+            return (), None
+        added: list[int] = []
+        while span(have) < need and len(added) < p.sdr_lateral_max_cells:
+            cand = self._neighbours(set(have))
+            if cand.size == 0:
+                break
+            g = geom[cand]
+            lo_y = np.minimum(g[:, 2], g[:, 4])
+            hi_y = np.maximum(g[:, 3], g[:, 5])
+            dx = np.maximum.reduce([g[:, 0] - safe_xy[0], np.zeros(cand.size),
+                                    safe_xy[0] - g[:, 1]])
+            dy = np.maximum.reduce([lo_y - safe_xy[1], np.zeros(cand.size), safe_xy[1] - hi_y])
+            best = int(cand[int(np.argmin(np.hypot(dx, dy)))])  # argmin: lowest index on ties
+            have.append(best)
+            added.append(best)
+        along_max = min(dist, 8.0 * r) + 2.0 * r
+        box = (float(safe_xy[0]), float(safe_xy[1]), float(u[0]), float(u[1]), along_max,
+               0.5 * need + r)
+        return tuple(added), box
 
     def _retry_sdr(self, run: _Run, sched: SdrSchedule | None, budget: SdrBudget | None,
                    n_excluded: int) -> bool:
@@ -559,6 +642,15 @@ class DDRRT:
                 new_node = self._add(run, node, ext)
             else:
                 self._mark_collision(run, node, ext, None)
+        if (not rooted and new_node is not None and sched.next_cell is None
+                and self.params.sdr_sight_breach and self._sight_breach(run, new_node)):
+            # the new node (the forest's last) roots a new tree: Appendix A's hand-over to a
+            # tree that has passed the threat, for a window with no next cell (ours)
+            run.forest.promote_last_to_root()
+            run.active_tree = int(run.forest.tree[new_node])
+            run.schedule = replace(sched, used=sched.used + 1,
+                                   trees_rooted=sched.trees_rooted + 1)
+            return new_node
         run.schedule = sched.after_iteration(rooted)
         return new_node
 
@@ -568,6 +660,8 @@ class DDRRT:
         seed coordinate picks the cell and is rescaled, so one seed still gives one point)."""
         assert self.sta_map is not None
         cells = sched.window[: sched.i_seq + 1]
+        if run.lateral and run.sdr_box is not None:
+            return self._sample_lateral(run, cells + run.lateral, u, v)
         if len(cells) == 1:
             return np.array(map_one(u, v, self.sta_map.cell_geom[cells[0]], self.params.sampler))
         cum = np.cumsum(self.sta_map.cell_area_m2[list(cells)])
@@ -575,6 +669,45 @@ class DDRRT:
         lo = cum[k - 1] if k > 0 else 0.0
         u2 = min(max((u * cum[-1] - lo) / max(cum[k] - lo, 1e-12), 0.0), 1.0)
         return np.array(map_one(u2, v, self.sta_map.cell_geom[cells[k]], self.params.sampler))
+
+    def _sample_in(self, cells: tuple[int, ...], u: float, v: float) -> np.ndarray:
+        """One seed (u, v) in the union of `cells`, area-weighted (u picks the cell and is
+        rescaled, so one seed still gives one point)."""
+        assert self.sta_map is not None
+        cum = np.cumsum(self.sta_map.cell_area_m2[list(cells)])
+        k = min(int(np.searchsorted(cum, u * cum[-1], side="right")), len(cells) - 1)
+        lo = cum[k - 1] if k > 0 else 0.0
+        u2 = min(max((u * cum[-1] - lo) / max(cum[k] - lo, 1e-12), 0.0), 1.0)
+        return np.array(map_one(u2, v, self.sta_map.cell_geom[cells[k]], self.params.sampler))
+
+    def _sample_lateral(self, run: _Run, cells: tuple[int, ...], u: float, v: float
+                        ) -> np.ndarray:
+        """Ours: a seed in the reached cells plus the lateral ones, inside the SDR box around
+        the threat (rejection, at most 32 draws; these cost no validity query)."""
+        assert run.sdr_box is not None
+        ox, oy, ux, uy, along_max, half = run.sdr_box
+        back = 2.0 * (self.params.turn_radius_m or 0.0)
+        x = self._sample_in(cells, u, v)
+        for _ in range(32):
+            dx, dy = float(x[0]) - ox, float(x[1]) - oy
+            s, c = dx * ux + dy * uy, -dx * uy + dy * ux
+            if -back <= s <= along_max and abs(c) <= half:
+                return x
+            u, v = (float(w) for w in self.rng.random(2))
+            x = self._sample_in(cells, u, v)
+        return x
+
+    def _sight_breach(self, run: _Run, node: int) -> bool:
+        """Ours: a straight line from `node` to the active waypoint is free (one motion
+        query) — the node is clear of the threat in a window with no next cell."""
+        p = run.forest.pose[node]
+        tgt = np.asarray(run.seq.target, float)
+        pts = np.array([[p[X], p[Y]], tgt])
+        ts = None
+        if run.queries.time_indexed:
+            ts = np.array([float(p[T]), float(p[T]) + math.dist(pts[0], pts[1])
+                           / self.params.airspeed_mps])
+        return run.queries.motion(pts, ts)
 
     def _after_breach(self, run: _Run) -> None:
         sched = run.schedule

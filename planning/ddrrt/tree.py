@@ -59,6 +59,18 @@ class Forest:
         self.n += 1
         return i
 
+    def promote_last_to_root(self) -> None:
+        """Make the newest node the root of a new tree (its parent link is kept, so branches
+        still lead back to the aircraft); the trees stay contiguous ranges."""
+        if self.n == 0:
+            raise ValueError("an empty forest has no node to promote")
+        i = self.n - 1
+        if self.tree_roots and self.tree_roots[-1] == i:
+            return
+        self.tree[i] = self.n_trees
+        self.tree_roots.append(i)
+        self.n_trees += 1
+
     def nearest(self, tx: float, ty: float, tree: int | None, heading_weight_m: float) -> int:
         """Node minimising distance + heading_weight_m·|heading error| to the target, over
         one tree (or all when `tree` is None).

@@ -24,6 +24,7 @@ Determinism: OMPL's global RNG is reseeded per run (`ompl.util.RNG.setSeed`).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ from planning.ddrrt.planner import PlanProblem
 from planning.ddrrt.queries import LayerQueries
 from planning.protocols import CollisionChecker, PlanStatus, StopCondition, never_stop
 
+SYCLOP_FREE_VOLUME_SAMPLES = 100_000  # OMPL's Syclop::Defaults::NUM_FREEVOL_SAMPLES
 OMPL_PLANNERS = ("ompl_rrt", "ompl_rrtconnect", "ompl_rrtstar", "ompl_syclop")
 
 
@@ -49,7 +51,8 @@ class OmplParams:
     chord_tol_m: float = 1.0
     range_m: float | None = None  # None: OMPL's default (a fraction of the extent)
     syclop_cells: int = 16  # grid cells per side of Syclop's decomposition
-    syclop_check_factor: int = 10
+    syclop_step_s: float = 2.0  # propagation step (the DDRRT's simulation step Δt)
+    syclop_max_steps: int = 10  # a control is held 1…10 steps
     time_indexed: bool = False
 
 
@@ -214,6 +217,26 @@ class OmplPlanner:
 
     # ------------------------------------------------------------------ Syclop
     def _solve_syclop(self, problem: PlanProblem, stop: StopCondition) -> PlannerRun:
+        """SyclopRRT over a grid decomposition of the domain, Dubins-car controls.
+
+        Validity: each propagation step OMPL checks (``propagateWhileValid``: propagate one
+        step, then ``isValid`` on its end) is answered with ONE motion query on the exact arc
+        of that step, cut into chords within the chord tolerance, so nothing between two
+        checked states is cut (a bare state check every ~45 m would let a step clip the
+        rounded corner of an inflated obstacle by several metres). Other validity calls
+        (start, goal samples, free-volume estimates) are point queries. Out-of-domain states
+        are refused by the world.
+
+        Free-volume estimate: before planning, Syclop draws 100 000 uniform states (OMPL's
+        default; the Python binding cannot change it) and checks each to weight its regions.
+        On a real grid those are answered by the world and counted; on the one-cell grid this
+        OMPL forces (`syclop_grid_works`) the estimate only scales the single region's weight
+        and cannot change a single decision, so they are answered "free" without a query and
+        not counted (they would otherwise cost 100 000 checks and ~3 s per run).
+
+        Budget: `samples` = Syclop's samples (one per ``selectAndExtend``, i.e. one call of
+        the decomposition's ``sampleFullState``), at most `total_samples`.
+        """
         ob, _og, oc, ou = _ompl()
         p = self.params
         s0 = problem.start
@@ -227,48 +250,65 @@ class OmplPlanner:
         bounds.setHigh(1, ymax)
         space.setBounds(bounds)
         v = p.airspeed_mps
-        umax = v / p.turn_radius_m if p.turn_radius_m else 1.0
+        r_min = float(p.turn_radius_m) if p.turn_radius_m else None
+        umax = v / r_min if r_min else 1.0
         cspace = oc.RealVectorControlSpace(space, 1)
         cb = ob.RealVectorBounds(1)
         cb.setLow(-umax)
         cb.setHigh(umax)
         cspace.setBounds(cb)
         si = oc.SpaceInformation(space, cspace)
-        si.setStateValidityChecker(lambda st: q.point(st.getX(), st.getY()))
+        chord_r = r_min if r_min else 1e9
+        last: list[tuple[float, float, float, float, float, float, float]] = []
 
         def propagate(start: object, control: object, duration: float, result: object) -> None:
-            u = control[0]  # type: ignore[index]
             x, y, h = start.getX(), start.getY(), start.getYaw()  # type: ignore[attr-defined]
-            if abs(u) < 1e-9:
-                result.setX(x + v * duration * math.cos(h))  # type: ignore[attr-defined]
-                result.setY(y + v * duration * math.sin(h))  # type: ignore[attr-defined]
-                result.setYaw(h)  # type: ignore[attr-defined]
-            else:
-                h1 = h + u * duration
-                result.setX(x + v / u * (math.sin(h1) - math.sin(h)))  # type: ignore[attr-defined]
-                result.setY(y - v / u * (math.cos(h1) - math.cos(h)))  # type: ignore[attr-defined]
-                result.setYaw(math.atan2(math.sin(h1), math.cos(h1)))  # type: ignore[attr-defined]
+            u = float(control[0])  # type: ignore[index]
+            x1, y1, h1 = dubins_car_step(x, y, h, u, v, duration)
+            result.setX(x1)  # type: ignore[attr-defined]
+            result.setY(y1)  # type: ignore[attr-defined]
+            result.setYaw(h1)  # type: ignore[attr-defined]
+            last[:] = [(x, y, h, u, duration, x1, y1)]
 
+        estimate_left = [SYCLOP_FREE_VOLUME_SAMPLES]
+
+        def valid(st: object) -> bool:
+            if estimate_left[0] > 0:  # Syclop's free-volume estimate (see below)
+                estimate_left[0] -= 1
+                if cells == 1:
+                    return True
+            x, y = st.getX(), st.getY()  # type: ignore[attr-defined]
+            if last and last[0][5] == x and last[0][6] == y:
+                x0, y0, h0, u, dt, _, _ = last[0]
+                last.clear()
+                pts = dubins_car_arc(x0, y0, h0, u, v, dt, _chord_spacing(
+                    p.chord_tol_m, min(chord_r, v / abs(u)) if abs(u) > 1e-12 else chord_r))
+                return q.motion(pts)
+            return q.point(x, y)
+
+        cells = p.syclop_cells if syclop_grid_works() else 1
+        si.setStateValidityChecker(valid)
         si.setStatePropagator(propagate)
-        # one propagation step ≈ the chord tolerance of an arc at max turn rate
-        step_s = max(0.2, min(2.0, math.sqrt(8.0 * p.chord_tol_m * (p.turn_radius_m or 50.0))
-                              / v))
-        si.setPropagationStepSize(step_s)
-        si.setMinMaxControlDuration(1, 20)
+        si.setPropagationStepSize(p.syclop_step_s)
+        si.setMinMaxControlDuration(1, p.syclop_max_steps)
         si.setup()
+        samples = [0]
 
         class _Grid(oc.GridDecomposition):  # type: ignore[misc, name-defined]
             def project(self, st: object, coord: object) -> None:
+                # OMPL 2.0.1's nanobind trampoline hands Python a *copy* of the C++
+                # coordinate vector: these writes never reach C++ (see `syclop_grid_works`)
                 coord[0] = st.getX()  # type: ignore[index, attr-defined]
                 coord[1] = st.getY()  # type: ignore[index, attr-defined]
 
             def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
                                 st: object) -> None:
+                samples[0] += 1
                 sampler.sampleUniform(st)  # type: ignore[attr-defined]
                 st.setX(coord[0])  # type: ignore[index, attr-defined]
                 st.setY(coord[1])  # type: ignore[index, attr-defined]
 
-        grid = _Grid(p.syclop_cells, 2, bounds)
+        grid = _Grid(cells, 2, bounds)
         ou.RNG.setSeed(self.seed + 1)
         pdef = ob.ProblemDefinition(si)
         start = si.allocState()
@@ -283,37 +323,127 @@ class OmplPlanner:
             g.setY(float(problem.goal_xy[1]))
             g.setYaw(float(h))
             goal.addState(g)
+        # SE2 distance = position + 0.5 × heading difference (≤ π/8 to the nearest of the
+        # eight goal headings): the threshold is the position tolerance to within 0.2 m
         goal.setThreshold(p.goal_tol_m)
         pdef.setGoal(goal)
         planner = oc.SyclopRRT(si, grid)
         planner.setProblemDefinition(pdef)
         planner.setup()
-        budget = p.syclop_check_factor * p.total_samples
-        status = planner.solve(self._ptc(ob, lambda: q.checks >= budget, stop))
-        # control planners record their path as approximate in the problem definition even
-        # when the status is exact; the status is what OMPL decided (the judge re-checks the
-        # end against the goal tolerance independently)
-        exact = "Exact" in str(status) or bool(pdef.hasExactSolution())
+        budget = p.total_samples
+        planner.solve(self._ptc(ob, lambda: samples[0] >= budget, stop))
+        # Syclop::solve returns EXACT_SOLUTION whenever it added ANY path (its best
+        # approximate one included); whether the goal was reached is the problem
+        # definition's flag (addSolutionPath(path, approximate = !solved))
+        exact = bool(pdef.hasExactSolution())
         path_xy = None
         length = math.nan
         if exact:
-            sol = pdef.getSolutionPath()
-            geo = sol.asGeometric()
-            geo.interpolate()
-            pts = np.array([[geo.getState(i).getX(), geo.getState(i).getY()]
-                            for i in range(geo.getStateCount())])
-            path_xy = pts
-            length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-            if math.dist(pts[-1], problem.goal_xy) > p.goal_tol_m:  # status said exact, but
-                exact, path_xy, length = False, None, math.nan  # the path stops short
+            path_xy = self._control_path_xy(pdef.getSolutionPath(), v, chord_r)
+            length = float(np.linalg.norm(np.diff(path_xy, axis=0), axis=1).sum())
+            if math.dist(path_xy[-1], problem.goal_xy) > p.goal_tol_m + 1.0:
+                raise RuntimeError("SyclopRRT: an exact solution ends "
+                                   f"{math.dist(path_xy[-1], problem.goal_xy):.1f} m "
+                                   "from the goal")
         data = ob.PlannerData(si)
         planner.getPlannerData(data)
         nv = int(data.numVertices())
         fxy = np.array([[data.getVertex(i).getState().getX(),
                          data.getVertex(i).getState().getY()] for i in range(nv)]) \
             if nv else np.zeros((0, 2))
+        grid_note = (f"{cells}×{cells} grid" if cells > 1 else
+                     "1×1 grid: OMPL 2.0.1's Python GridDecomposition.project cannot return "
+                     "coordinates, so a finer grid would locate every state in one cell")
         return PlannerRun(
             planner=self.name, status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE,
-            path_xy=path_xy, length_m=length, samples=int(q.point_checks), nodes=nv,
+            path_xy=path_xy, length_m=length, samples=int(samples[0]), nodes=nv,
             checks=q.checks, forest_xy=fxy, forest_parent=np.full(nv, -1, dtype=np.int64),
-            detail="SyclopRRT over a grid decomposition")
+            detail=f"SyclopRRT, {grid_note}")
+
+    @staticmethod
+    def _control_path_xy(sol: object, airspeed_mps: float, chord_r_m: float) -> np.ndarray:
+        """The flown path of a control solution: each control u held for its duration from
+        its state, sampled every ≤ 5 m on the exact arc (the propagator's closed form)."""
+        n = int(sol.getStateCount())  # type: ignore[attr-defined]
+        st = [sol.getState(i) for i in range(n)]  # type: ignore[attr-defined]
+        pieces = [np.array([[st[0].getX(), st[0].getY()]])]
+        for k in range(n - 1):
+            u = float(sol.getControl(k)[0])  # type: ignore[attr-defined]
+            d = float(sol.getControlDuration(k))  # type: ignore[attr-defined]
+            a = st[k]
+            arc = dubins_car_arc(a.getX(), a.getY(), a.getYaw(), u, airspeed_mps, d, 5.0)
+            pieces.append(arc[1:])
+        return np.concatenate(pieces)
+
+
+def dubins_car_step(x_m: float, y_m: float, heading_rad: float, turn_rate_rps: float,
+                    airspeed_mps: float, duration_s: float) -> tuple[float, float, float]:
+    """Exact end of the Dubins car (ẋ = V cos ψ, ẏ = V sin ψ, ψ̇ = u) after `duration_s`
+    with constant u; heading wrapped to (−π, π]."""
+    u, v, h = turn_rate_rps, airspeed_mps, heading_rad
+    if abs(u) < 1e-12:
+        return (x_m + v * duration_s * math.cos(h), y_m + v * duration_s * math.sin(h), h)
+    h1 = h + u * duration_s
+    return (x_m + v / u * (math.sin(h1) - math.sin(h)),
+            y_m - v / u * (math.cos(h1) - math.cos(h)),
+            math.atan2(math.sin(h1), math.cos(h1)))
+
+
+def dubins_car_arc(x_m: float, y_m: float, heading_rad: float, turn_rate_rps: float,
+                   airspeed_mps: float, duration_s: float, spacing_m: float) -> np.ndarray:
+    """(n + 1, 2) points of the same motion, every ≤ spacing_m of arc length, both ends
+    included (vectorised closed form)."""
+    u, v, h = turn_rate_rps, airspeed_mps, heading_rad
+    length = abs(v * duration_s)
+    n = max(1, math.ceil(length / max(spacing_m, 1e-6)))
+    t = np.linspace(0.0, duration_s, n + 1)
+    if abs(u) < 1e-12:
+        return np.column_stack([x_m + v * t * math.cos(h), y_m + v * t * math.sin(h)])
+    ht = h + u * t
+    return np.column_stack([x_m + v / u * (np.sin(ht) - math.sin(h)),
+                            y_m - v / u * (np.cos(ht) - math.cos(h))])
+
+
+def _chord_spacing(chord_tol_m: float, radius_m: float) -> float:
+    """Arc length whose chord deviates ≤ chord_tol_m from an arc of radius_m (sagitta)."""
+    return min(math.sqrt(8.0 * chord_tol_m * radius_m), 50.0)
+
+
+@functools.cache
+def syclop_grid_works() -> bool:
+    """Whether a Python `GridDecomposition.project` reaches OMPL: True when two states far
+    apart locate in different cells of a 2 × 2 grid.
+
+    In OMPL 2.0.1 the nanobind trampoline of ``project(state, std::vector<double>& coord)``
+    converts ``coord`` to a new Python list, so the override's writes are lost and
+    ``locateRegion`` sees the zero vector for every state: start, goal and every motion all
+    fall in one cell, the lead is that cell and Syclop samples only inside it (the tree
+    creeps around the start). The adapter then uses one cell (Syclop's sampling covers the
+    whole domain; the lead is trivial)."""
+    from ompl import base as ob
+    from ompl import control as oc
+
+    space = ob.SE2StateSpace()
+    b = ob.RealVectorBounds(2)
+    b.setLow(0.0)
+    b.setHigh(1.0)
+    space.setBounds(b)
+
+    class _Probe(oc.GridDecomposition):  # type: ignore[misc, name-defined]
+        def project(self, st: object, coord: object) -> None:
+            coord[0] = st.getX()  # type: ignore[index, attr-defined]
+            coord[1] = st.getY()  # type: ignore[index, attr-defined]
+
+        def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
+                            st: object) -> None:
+            sampler.sampleUniform(st)  # type: ignore[attr-defined]
+
+    grid = _Probe(2, 2, b)
+    s = space.allocState()
+    cells = set()
+    for x, y in ((0.1, 0.1), (0.9, 0.9)):
+        s.setX(x)
+        s.setY(y)
+        s.setYaw(0.0)
+        cells.add(int(grid.locateRegion(s)))
+    return len(cells) == 2

@@ -1,0 +1,116 @@
+"""The OMPL adapter (planning.baselines.ompl_adapter): SyclopRRT returns real paths (end in the
+goal tolerance, every sample valid in the shared world, flyable), counts its checks through
+the shared world like the geometric adapters, and is deterministic per seed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planning import experiments as ex
+from planning.baselines.common import flyable
+from planning.baselines.ompl_adapter import (
+    OmplParams,
+    OmplPlanner,
+    dubins_car_arc,
+    dubins_car_step,
+)
+from planning.collision import CollisionWorld
+from planning.ddrrt import AircraftState, PlanProblem
+from planning.protocols import PlanStatus
+
+DOM = (0.0, 0.0, 4000.0, 4000.0)
+GOAL = (3000.0, 2000.0)
+
+
+def _open_square() -> tuple[CollisionWorld, PlanProblem]:
+    world = CollisionWorld.from_layers(DOM, [(0.0, 1000.0, None)], 50.0)
+    prob = PlanProblem(AircraftState(1000.0, 2000.0, 500.0, 0.0, 0.0), GOAL,
+                       np.array([GOAL]))
+    return world, prob
+
+
+def test_dubins_car_closed_form_matches_stepwise_propagation() -> None:
+    v, u = 30.0, 30.0 / 250.0
+    x, y, h = 0.0, 0.0, 0.3
+    for _ in range(7):
+        x, y, h = dubins_car_step(x, y, h, u, v, 2.0)
+    xe, ye, he = dubins_car_step(0.0, 0.0, 0.3, u, v, 14.0)
+    assert math.hypot(x - xe, y - ye) < 1e-6 and abs(math.remainder(h - he, math.tau)) < 1e-9
+    arc = dubins_car_arc(0.0, 0.0, 0.3, u, v, 14.0, 5.0)
+    assert np.allclose(arc[-1], (xe, ye)) and np.allclose(arc[0], (0.0, 0.0))
+    steps = np.linalg.norm(np.diff(arc, axis=0), axis=1)
+    assert steps.max() <= 5.0 + 1e-9
+    assert np.allclose(np.hypot(arc[:, 0] - (-250 * math.sin(0.3)),
+                                arc[:, 1] - 250 * math.cos(0.3)), 250.0)
+    straight = dubins_car_arc(0.0, 0.0, 0.0, 0.0, v, 1.0, 5.0)
+    assert np.allclose(straight[:, 1], 0.0) and straight[-1, 0] == pytest.approx(30.0)
+
+
+def test_syclop_solves_an_open_square_with_a_valid_flyable_path() -> None:
+    world, prob = _open_square()
+    run = OmplPlanner("ompl_syclop", world, DOM, OmplParams(total_samples=2000),
+                      seed=1).solve(prob)
+    assert run.status is PlanStatus.EXACT and run.path_xy is not None
+    assert math.dist(run.path_xy[-1], GOAL) <= 60.0
+    assert math.dist(run.path_xy[0], (1000.0, 2000.0)) < 1e-6
+    assert bool(world.layer_points_free(run.path_xy, 0).all())
+    assert flyable(run.path_xy, 250.0)
+    assert np.linalg.norm(np.diff(run.path_xy, axis=0), axis=1).max() <= 5.0 + 1e-6
+    assert run.length_m >= 2000.0 - 60.0
+    assert 0 < run.samples <= 2000 and run.nodes >= 2 and run.checks >= run.nodes - 1
+
+
+def test_syclop_is_deterministic_and_respects_the_sample_budget() -> None:
+    world, prob = _open_square()
+    a = OmplPlanner("ompl_syclop", world, DOM, OmplParams(total_samples=150), seed=3).solve(prob)
+    b = OmplPlanner("ompl_syclop", world, DOM, OmplParams(total_samples=150), seed=3).solve(prob)
+    assert a.samples <= 150 and (a.samples == 150 or a.status is PlanStatus.EXACT)
+    assert np.array_equal(a.forest_xy, b.forest_xy) and a.checks == b.checks
+
+
+def test_syclop_counts_its_checks_through_the_shared_world() -> None:
+    case = ex.easy_case()
+    calls = [0]
+    world = case.world()
+
+    class Counting:
+        def __getattr__(self, name: str) -> object:
+            attr = getattr(world, name)
+            if name in ("layer_points_free", "layer_segments_free"):
+                def counted(*a: object, **k: object) -> object:
+                    calls[0] += 1
+                    return attr(*a, **k)
+                return counted
+            return attr
+
+    run = OmplPlanner("ompl_syclop", Counting(), case.sta_map.domain,  # type: ignore[arg-type]
+                      OmplParams(total_samples=200, turn_radius_m=case.turn_radius_m),
+                      seed=0).solve(case.problem())
+    # the adapter's own start/goal pre-check uses a separate counter (2 queries)
+    assert run.checks > 0 and calls[0] == run.checks + 2
+
+
+@pytest.mark.parametrize("kind", ["ompl_rrt", "ompl_rrtconnect", "ompl_rrtstar"])
+def test_geometric_adapters_count_one_check_per_state_or_motion_query(kind: str) -> None:
+    case = ex.easy_case()
+    calls = [0]
+    world = case.world()
+
+    class Counting:
+        def __getattr__(self, name: str) -> object:
+            attr = getattr(world, name)
+            if name in ("layer_points_free", "layer_segments_free"):
+                def counted(*a: object, **k: object) -> object:
+                    calls[0] += 1
+                    return attr(*a, **k)
+                return counted
+            return attr
+
+    op = OmplParams(total_samples=300, turn_radius_m=case.turn_radius_m)
+    run = OmplPlanner(kind, Counting(), case.sta_map.domain, op,  # type: ignore[arg-type]
+                      seed=0).solve(case.problem())
+    assert calls[0] == run.checks + 2
+    assert run.samples <= 300

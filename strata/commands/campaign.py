@@ -28,6 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="campaign_out")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--speedup", type=float, default=5.0)
+    p.add_argument("--resume", action="store_true",
+                   help="keep the rows already in DIR/results.csv and fly only the missing cases")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -42,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--seed {args.seed}: must be ≥ 0")
     s = run_campaign(args.terrain, args.runs, args.out, seed=args.seed, workers=args.workers,
                      scheduler=args.scheduler, crs=args.crs, speedup=args.speedup,
+                     resume=args.resume,
                      say=(lambda m: None) if args.json else print)
     if args.json:
         print(json.dumps(s))
@@ -57,7 +60,11 @@ def format_table(s: dict) -> str:
     rows = [("runs", f"{s['cases']}")]
     for k, v in sorted(s["outcomes"].items(), key=lambda kv: -kv[1]):
         rows.append((f"  {k}", f"{v} ({100 * v / n:.1f} %)"))
+    rows.append(("verdicts (safe path known = an offline planner found one)", ""))
+    for k, v in sorted(s["verdicts"].items(), key=lambda kv: -kv[1]):
+        rows.append((f"  {k}", f"{v} ({100 * v / n:.1f} %)"))
     rows += [("runs with a truth collision", f"{s['runs_with_collision']}"),
+             ("  of which a safe path was known", f"{s['collisions_where_safe_path_known']}"),
              ("min clearance to hidden objects", f"{s['min_clearance_m']} m"),
              ("reroutes / layer changes / fallbacks",
               f"{s['reroutes']} / {s['layer_changes']} / {s['fallbacks']}"),

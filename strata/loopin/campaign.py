@@ -33,7 +33,8 @@ BASELINES = ("ddrrt", "goal_biased_rrt", "rrt")
 CSV_COLUMNS = ("case", "seed", "outcome", "passed", "reached_goal", "collisions",
                "min_clearance_m", "min_terrain_clearance_m", "reroutes", "layer_changes",
                "fallbacks", "threats", "latency_median_s", "latency_max_s", "route_length_m",
-               "wall_s", "n_obstacles", "intruder", "wind_mps", "detail")
+               "wall_s", "n_obstacles", "intruder", "wind_mps", "safe_path_known", "verdict",
+               "detail")
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,38 @@ def run_case(case: CampaignCase, out_dir: str, map_path: str,
     for p, b in base.items():
         row[f"offline_{p}_success"] = b.get("success", False)
         row[f"offline_{p}_clearance_m"] = b.get("clearance_m", math.nan)
+    row["safe_path_known"] = any(b.get("success", False) is True for b in base.values())
+    row["verdict"] = verdict(row)
     return row
+
+
+def safe_path_known(row: dict[str, Any]) -> bool:
+    """Whether an offline planner found a safe path for this row's case (rows written before
+    the `safe_path_known` column existed are judged from their offline columns)."""
+    safe = row.get("safe_path_known")
+    if safe is None:
+        return any(v is True for k, v in row.items()
+                   if k.startswith("offline_") and k.endswith("_success"))
+    return safe is True
+
+
+def verdict(row: dict[str, Any]) -> str:
+    """The campaign's judgement of one row against its goal ("zero ground-truth collisions
+    wherever a safe path exists, and a declared fallback where none does").
+
+    A safe path is *known* to exist when an offline planner, given the hidden obstacles,
+    found a collision-free path from the route's start to its goal (`safe_path_known`).
+    That is a lower bound: an offline failure does not prove that no path exists.
+    """
+    outcome = str(row.get("outcome"))
+    safe = safe_path_known(row)
+    if int(row.get("collisions") or 0) > 0 or outcome == "collision":
+        return "collision_safe_path_known" if safe else "collision_no_safe_path_known"
+    if outcome == "reached_goal":
+        return "reached_goal"
+    if outcome == "fallback":
+        return "fallback_safe_path_known" if safe else "fallback_no_safe_path_known"
+    return outcome  # not_reached, crashed, timeout, setup_error, no_route
 
 
 def _client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
@@ -196,8 +228,14 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
 def run_campaign(dem: str, runs: int, out_dir: str, *, seed: int = 0, workers: int = 2,
                  scheduler: str | None = None, crs: str | None = None,
                  planners: Sequence[str] = BASELINES, speedup: float = 5.0,
+                 resume: bool = False,
                  say: Callable[[str], None] = print) -> dict[str, Any]:
-    """Build the map, generate the cases, run them on Dask, write the tables and the plot."""
+    """Build the map, generate the cases, run them on Dask, write the tables and the plot.
+
+    With `resume`, the rows of an earlier run in the same `out_dir` (its `results.csv`, same
+    DEM, seed and run count: the cases are regenerated identically from the seed) are kept and
+    only the missing cases are flown.
+    """
     from sta_maps import io
     from sta_maps.dem import auto_layers, build
     from sta_maps.terrain import read_dem
@@ -220,20 +258,27 @@ def run_campaign(dem: str, runs: int, out_dir: str, *, seed: int = 0, workers: i
         raise NoRouteError(f"{dem}: {exc}") from None
     say(f"{len(cases)} cases on {dem_p.name} ({m.n_layers} layers, {m.n_cells} cells); "
         f"{'scheduler ' + scheduler if scheduler else f'{workers} local workers'}")
-    client, cluster = _client(workers, scheduler)
     rows: list[dict[str, Any]] = []
+    if resume and (out / "results.csv").exists():
+        done = {c.index: c.seed for c in cases}
+        rows = [r for r in read_rows(out / "results.csv")
+                if r.get("case") in done and r.get("seed") == done[r["case"]]]
+        say(f"resuming: {len(rows)} of {len(cases)} cases already in results.csv")
+    todo = [c for c in cases if c.index not in {r.get("case") for r in rows}]
+    client, cluster = _client(workers, scheduler)
     try:
         from dask.distributed import as_completed
 
         futs = [client.submit(run_case, c, str(out), str(map_path), tuple(planners),
-                              pure=False, key=f"case-{c.index}-{seed}") for c in cases]
+                              pure=False, key=f"case-{c.index}-{seed}") for c in todo]
         for fut in as_completed(futs):
             try:
                 row = fut.result()
             except Exception as exc:
                 row = {"case": -1, "outcome": "crashed", "detail": repr(exc)[:200]}
+            row.setdefault("verdict", verdict(row))
             rows.append(row)
-            say(f"  case {row.get('case')}: {row.get('outcome')} collisions "
+            say(f"  case {row.get('case')}: {row.get('verdict')} collisions "
                 f"{row.get('collisions')} reroutes {row.get('reroutes')} fallbacks "
                 f"{row.get('fallbacks')} ({len(rows)}/{len(cases)})")
             _write_csv(out / "results.csv", rows, planners)
@@ -263,6 +308,26 @@ def _write_csv(path: Path, rows: list[dict[str, Any]], planners: Sequence[str]) 
     os.replace(tmp, path)
 
 
+def read_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a campaign's `results.csv`, typed back (ints, floats, booleans)."""
+    def typed(v: str) -> Any:
+        if v in ("True", "False"):
+            return v == "True"
+        if v == "":
+            return None
+        for f in (int, float):
+            try:
+                return f(v)
+            except ValueError:
+                pass
+        return v
+
+    with path.open(newline="") as f:
+        rows = [{k: typed(v) if k not in ("outcome", "verdict", "detail", "intruder") else v
+                 for k, v in r.items()} for r in csv.DictReader(f)]
+    return [r for r in rows if isinstance(r.get("case"), int)]
+
+
 def summarise(rows: list[dict[str, Any]], planners: Sequence[str]) -> dict[str, Any]:
     """Counts and rates over the campaign's rows."""
     n = len(rows)
@@ -276,8 +341,14 @@ def summarise(rows: list[dict[str, Any]], planners: Sequence[str]) -> dict[str, 
     clear = [float(r["min_clearance_m"]) for r in rows
              if isinstance(r.get("min_clearance_m"), float) and
              math.isfinite(r["min_clearance_m"])]
+    verdicts: dict[str, int] = {}
+    for r in rows:
+        v = str(r.get("verdict") or verdict(r))
+        verdicts[v] = verdicts.get(v, 0) + 1
     return {
-        "cases": n, "outcomes": outcomes,
+        "cases": n, "outcomes": outcomes, "verdicts": verdicts,
+        "safe_path_known": sum(1 for r in rows if safe_path_known(r)),
+        "collisions_where_safe_path_known": verdicts.get("collision_safe_path_known", 0),
         "success_rate": round(outcomes.get("reached_goal", 0) / n, 4) if n else None,
         "runs_with_collision": sum(1 for r in rows if int(r.get("collisions") or 0) > 0),
         "collisions": coll,
@@ -303,10 +374,12 @@ def plot_campaign(path: Path, rows: list[dict[str, Any]], planners: Sequence[str
     s = summarise(rows, planners)
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.5))
     try:
-        oc = s["outcomes"]
-        axes[0].bar(list(oc), list(oc.values()), color="tab:blue")
-        axes[0].set_title("loop-in outcomes (SITL truth)")
-        axes[0].tick_params(axis="x", rotation=30)
+        oc = s["verdicts"]
+        colours = ["tab:red" if k.startswith("collision") else "tab:green"
+                   if k == "reached_goal" else "tab:blue" for k in oc]
+        axes[0].barh(list(oc), list(oc.values()), color=colours)
+        axes[0].set_title("loop-in verdicts (SITL truth)")
+        axes[0].tick_params(axis="y", labelsize=7)
         names = ["loop-in (daemon)"] + [f"offline {p}" for p in planners]
         rates = [s["success_rate"] or 0.0] + [s["offline_success_rate"][p] or 0.0
                                              for p in planners]

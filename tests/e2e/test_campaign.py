@@ -98,3 +98,31 @@ def test_an_existing_scheduler_is_used_by_address() -> None:
             assert client.submit(sum, [1, 2, 3]).result(timeout=30) == 6
         finally:
             client.close()
+
+
+def test_verdicts_separate_collisions_and_fallbacks_by_known_safe_paths(tmp_path: Path) -> None:
+    from strata.loopin.campaign import _write_csv, read_rows, verdict
+
+    rows = [
+        {"case": 0, "seed": 7, "outcome": "reached_goal", "collisions": 0,
+         "safe_path_known": True, "min_clearance_m": 80.5},
+        {"case": 1, "seed": 8, "outcome": "fallback", "collisions": 0, "safe_path_known": False},
+        {"case": 2, "seed": 9, "outcome": "fallback", "collisions": 0, "safe_path_known": True},
+        {"case": 3, "seed": 10, "outcome": "collision", "collisions": 2,
+         "safe_path_known": True},
+    ]
+    for r in rows:
+        r["verdict"] = verdict(r)
+    assert [r["verdict"] for r in rows] == [
+        "reached_goal", "fallback_no_safe_path_known", "fallback_safe_path_known",
+        "collision_safe_path_known"]
+    s = summarise(rows, ())
+    assert s["collisions_where_safe_path_known"] == 1 and s["safe_path_known"] == 3
+    assert s["verdicts"]["fallback_safe_path_known"] == 1
+    # the CSV round trip `--resume` relies on keeps types
+    _write_csv(tmp_path / "results.csv", rows, ())
+    back = read_rows(tmp_path / "results.csv")
+    assert [r["case"] for r in back] == [0, 1, 2, 3]
+    assert back[0]["min_clearance_m"] == 80.5 and back[0]["safe_path_known"] is True
+    assert back[3]["collisions"] == 2 and back[1]["outcome"] == "fallback"
+    assert summarise(back, ()) == s

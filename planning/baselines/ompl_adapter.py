@@ -53,6 +53,7 @@ class OmplParams:
     syclop_cells: int = 16  # grid cells per side of Syclop's decomposition
     syclop_step_s: float = 2.0  # propagation step (the DDRRT's simulation step Δt)
     syclop_max_steps: int = 10  # a control is held 1…10 steps
+    syclop_estimate_raster: int = 200  # points per side answering the free-volume estimate
     time_indexed: bool = False
 
 
@@ -227,12 +228,19 @@ class OmplPlanner:
         (start, goal samples, free-volume estimates) are point queries. Out-of-domain states
         are refused by the world.
 
+        Decomposition: a `syclop_cells`² grid over the domain, its projection made to work by
+        `patch_grid_projection` (OMPL 2.0.1's Python ``project`` cannot return coordinates);
+        if that patch cannot be verified here, one cell (Syclop then samples the whole domain
+        with a trivial lead: a control-based RRT) and the record's `detail` says so.
+
         Free-volume estimate: before planning, Syclop draws 100 000 uniform states (OMPL's
-        default; the Python binding cannot change it) and checks each to weight its regions.
-        On a real grid those are answered by the world and counted; on the one-cell grid this
-        OMPL forces (`syclop_grid_works`) the estimate only scales the single region's weight
-        and cannot change a single decision, so they are answered "free" without a query and
-        not counted (they would otherwise cost 100 000 checks and ~3 s per run).
+        default; the binding cannot change it: ``Planner.params()`` does not convert) and asks
+        the validity checker about each, to weight its regions by free volume. Those answers
+        come from one vectorised query of the shared world on a `syclop_estimate_raster`²
+        raster of the domain (nearest raster point), NOT counted in `checks`: they are the
+        analogue of the free cell areas the DDRRT reads from its map, no tree node depends on
+        them, and counting 100 000 single queries (~3 s) would swamp every comparison. On one
+        cell the estimate cannot change any decision; it is answered "free".
 
         Budget: `samples` = Syclop's samples (one per ``selectAndExtend``, i.e. one call of
         the decomposition's ``sampleFullState``), at most `total_samples`.
@@ -271,13 +279,18 @@ class OmplPlanner:
             last[:] = [(x, y, h, u, duration, x1, y1)]
 
         estimate_left = [SYCLOP_FREE_VOLUME_SAMPLES]
+        raster: list[np.ndarray] = []
 
         def valid(st: object) -> bool:
-            if estimate_left[0] > 0:  # Syclop's free-volume estimate (see below)
-                estimate_left[0] -= 1
-                if cells == 1:
-                    return True
             x, y = st.getX(), st.getY()  # type: ignore[attr-defined]
+            if estimate_left[0] > 0:  # Syclop's free-volume estimate (see the docstring)
+                estimate_left[0] -= 1
+                if not raster:
+                    return True
+                n = raster[0].shape[0]
+                i = min(n - 1, max(0, round((x - xmin) / (xmax - xmin) * (n - 1))))
+                j = min(n - 1, max(0, round((y - ymin) / (ymax - ymin) * (n - 1))))
+                return bool(raster[0][i, j])
             if last and last[0][5] == x and last[0][6] == y:
                 x0, y0, h0, u, dt, _, _ = last[0]
                 last.clear()
@@ -286,7 +299,6 @@ class OmplPlanner:
                 return q.motion(pts)
             return q.point(x, y)
 
-        cells = p.syclop_cells if syclop_grid_works() else 1
         si.setStateValidityChecker(valid)
         si.setStatePropagator(propagate)
         si.setPropagationStepSize(p.syclop_step_s)
@@ -297,7 +309,8 @@ class OmplPlanner:
         class _Grid(oc.GridDecomposition):  # type: ignore[misc, name-defined]
             def project(self, st: object, coord: object) -> None:
                 # OMPL 2.0.1's nanobind trampoline hands Python a *copy* of the C++
-                # coordinate vector: these writes never reach C++ (see `syclop_grid_works`)
+                # coordinate vector: these writes never reach C++ there, and the instance
+                # is patched (`patch_grid_projection`); kept for a fixed binding
                 coord[0] = st.getX()  # type: ignore[index, attr-defined]
                 coord[1] = st.getY()  # type: ignore[index, attr-defined]
 
@@ -308,7 +321,21 @@ class OmplPlanner:
                 st.setX(coord[0])  # type: ignore[index, attr-defined]
                 st.setY(coord[1])  # type: ignore[index, attr-defined]
 
+        cells = p.syclop_cells
         grid = _Grid(cells, 2, bounds)
+        how = "Python projection"
+        if cells > 1 and not syclop_grid_works():
+            how = "patched projection"
+            if not (syclop_patch_works() and patch_grid_projection(grid, (xmin, ymin))):
+                cells, how = 1, ("one cell: OMPL 2.0.1's Python GridDecomposition.project "
+                                 "cannot return coordinates and the patch did not verify")
+                grid = _Grid(1, 2, bounds)
+        if cells > 1:
+            n = p.syclop_estimate_raster
+            gx, gy = np.meshgrid(np.linspace(xmin, xmax, n), np.linspace(ymin, ymax, n),
+                                 indexing="ij")
+            xyz = np.column_stack([gx.ravel(), gy.ravel(), np.full(n * n, s0.alt_amsl_m)])
+            raster.append(np.asarray(self.checker.points_free(xyz), bool).reshape(n, n))
         ou.RNG.setSeed(self.seed + 1)
         pdef = ob.ProblemDefinition(si)
         start = si.allocState()
@@ -351,9 +378,7 @@ class OmplPlanner:
         fxy = np.array([[data.getVertex(i).getState().getX(),
                          data.getVertex(i).getState().getY()] for i in range(nv)]) \
             if nv else np.zeros((0, 2))
-        grid_note = (f"{cells}×{cells} grid" if cells > 1 else
-                     "1×1 grid: OMPL 2.0.1's Python GridDecomposition.project cannot return "
-                     "coordinates, so a finer grid would locate every state in one cell")
+        grid_note = f"{cells}×{cells} grid, {how}"
         return PlannerRun(
             planner=self.name, status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE,
             path_xy=path_xy, length_m=length, samples=int(samples[0]), nodes=nv,
@@ -411,23 +436,13 @@ def _chord_spacing(chord_tol_m: float, radius_m: float) -> float:
 
 @functools.cache
 def syclop_grid_works() -> bool:
-    """Whether a Python `GridDecomposition.project` reaches OMPL: True when two states far
-    apart locate in different cells of a 2 × 2 grid.
-
-    In OMPL 2.0.1 the nanobind trampoline of ``project(state, std::vector<double>& coord)``
-    converts ``coord`` to a new Python list, so the override's writes are lost and
-    ``locateRegion`` sees the zero vector for every state: start, goal and every motion all
-    fall in one cell, the lead is that cell and Syclop samples only inside it (the tree
-    creeps around the start). The adapter then uses one cell (Syclop's sampling covers the
-    whole domain; the lead is trivial)."""
+    """Whether a plain Python `GridDecomposition.project` override reaches OMPL: True when two
+    states far apart locate in different cells of a 2 × 2 grid (False in OMPL 2.0.1, see
+    `patch_grid_projection`)."""
     from ompl import base as ob
     from ompl import control as oc
 
-    space = ob.SE2StateSpace()
-    b = ob.RealVectorBounds(2)
-    b.setLow(0.0)
-    b.setHigh(1.0)
-    space.setBounds(b)
+    space, b = _unit_se2(ob)
 
     class _Probe(oc.GridDecomposition):  # type: ignore[misc, name-defined]
         def project(self, st: object, coord: object) -> None:
@@ -438,12 +453,131 @@ def syclop_grid_works() -> bool:
                             st: object) -> None:
             sampler.sampleUniform(st)  # type: ignore[attr-defined]
 
-    grid = _Probe(2, 2, b)
-    s = space.allocState()
-    cells = set()
+    return _locates_apart(_Probe(2, 2, b), space)
+
+
+def _unit_se2(ob: object) -> tuple[object, object]:
+    space = ob.SE2StateSpace()  # type: ignore[attr-defined]
+    b = ob.RealVectorBounds(2)  # type: ignore[attr-defined]
+    b.setLow(0.0)
+    b.setHigh(1.0)
+    space.setBounds(b)
+    return space, b
+
+
+def _locates_apart(grid: object, space: object) -> bool:
+    """The grid (2 × 2 or finer, unit bounds) puts (0.1, 0.1) and (0.9, 0.9) in the first and
+    the last cell."""
+    s = space.allocState()  # type: ignore[attr-defined]
+    found = []
     for x, y in ((0.1, 0.1), (0.9, 0.9)):
         s.setX(x)
         s.setY(y)
         s.setYaw(0.0)
-        cells.add(int(grid.locateRegion(s)))
-    return len(cells) == 2
+        found.append(int(grid.locateRegion(s)))  # type: ignore[attr-defined]
+    n = int(grid.getNumRegions())  # type: ignore[attr-defined]
+    return found == [0, n - 1]
+
+
+# Itanium C++ ABI slots of ompl::control::Decomposition's virtual functions, counted from
+# the address the object's vptr holds: 0/1 destructors, 2 getNumRegions, 3 getDimension,
+# 4 getBounds, 5 getRegionVolume, 6 locateRegion, 7 project, 8 getNeighbors,
+# 9 sampleFromRegion, 10 sampleFullState, 11 GridDecomposition::getRegionBounds.
+_SLOT_LOCATE, _SLOT_PROJECT, _SLOT_NEIGHBORS, _VTABLE_SLOTS = 6, 7, 8, 12
+
+
+def patch_grid_projection(grid: object, bounds_low: tuple[float, float]) -> bool:
+    """Give a Python `GridDecomposition` subclass instance a working SE(2) → (x, y)
+    projection; True if it now locates states correctly.
+
+    Why: OMPL 2.0.1's nanobind trampoline for ``project(const State*, std::vector<double>&
+    coord)`` passes Python a new list made from ``coord``; nothing is copied back, so every
+    state projects to the zero vector and Syclop sees one region (start, goal and the whole
+    tree; the lead is that region and every sample falls in it).
+
+    How: the C++ object's virtual table is copied and its ``project`` slot replaced by a
+    ctypes callback that reads the SE(2) state's (x, y) (CompoundState → components[0] →
+    RealVectorStateSpace::StateType::values, every OMPL State having a vptr first) and writes
+    them into the caller's vector. Only the C++ side of *this* instance changes (Syclop's
+    coverage grid calls the same virtual, so it works too). Everything is verified before
+    (nanobind's inline instance layout: the object's `dimension_` and `bounds_.low` read
+    back; the vtable's neighbouring slots resolve to GridDecomposition's own functions) and
+    after (states located in the right cells); on any mismatch nothing is changed (or the
+    original table is restored) and False is returned.
+    """
+    import ctypes
+
+    from ompl import control as oc
+
+    if not isinstance(grid, oc.GridDecomposition):
+        return False
+    base = id(grid)
+    offset = ctypes.c_int32.from_address(base + 16).value  # nb_inst::offset
+    flags = ctypes.c_uint32.from_address(base + 20).value  # state:2, direct:1, internal:1
+    if not (16 <= offset <= 512 and flags & 0b1000):
+        return False
+    obj = base + offset
+    if ctypes.c_int.from_address(obj + 8).value != 2:  # Decomposition::dimension_
+        return False
+    low_ptr = ctypes.c_void_p.from_address(obj + 16).value  # bounds_.low.data()
+    if not low_ptr or tuple((ctypes.c_double * 2).from_address(low_ptr)) != tuple(
+            float(v) for v in bounds_low):
+        return False
+    vptr = ctypes.c_void_p.from_address(obj).value
+    if not vptr or not (_symbol(vptr, _SLOT_LOCATE).endswith(
+            "GridDecomposition12locateRegionEPKNS_4base5StateE")
+            and "GridDecomposition12getNeighbors" in _symbol(vptr, _SLOT_NEIGHBORS)):
+        return False
+
+    def project(_this: int, state: int, coord: int) -> None:
+        comps = ctypes.c_void_p.from_address(state + 8).value  # CompoundState::components
+        rv = ctypes.c_void_p.from_address(comps).value  # components[0]: the R² part
+        vals = ctypes.c_void_p.from_address(rv + 8).value  # StateType::values
+        begin = ctypes.c_void_p.from_address(coord).value  # std::vector<double> begin/end
+        end = ctypes.c_void_p.from_address(coord + 8).value
+        if begin and end and end - begin >= 16:
+            ctypes.memmove(begin, vals, 16)
+
+    callback = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)(
+        project)
+    table = (ctypes.c_void_p * (_VTABLE_SLOTS + 2))()  # + offset-to-top and type_info
+    ctypes.memmove(table, vptr - 16, ctypes.sizeof(table))
+    table[2 + _SLOT_PROJECT] = ctypes.cast(callback, ctypes.c_void_p).value
+    grid._strata_vtable = (table, callback)  # type: ignore[attr-defined]  # keep alive
+    ctypes.c_void_p.from_address(obj).value = ctypes.addressof(table) + 16
+    return True
+
+
+def _symbol(vptr: int, slot: int) -> str:
+    """The dynamic symbol name of a vtable slot's function ("" if unknown)."""
+    import ctypes
+
+    class _DlInfo(ctypes.Structure):
+        _fields_ = [("dli_fname", ctypes.c_char_p), ("dli_fbase", ctypes.c_void_p),
+                    ("dli_sname", ctypes.c_char_p), ("dli_saddr", ctypes.c_void_p)]
+
+    fn = ctypes.c_void_p.from_address(vptr + 8 * slot).value
+    info = _DlInfo()
+    if not fn or not ctypes.CDLL(None).dladdr(ctypes.c_void_p(fn), ctypes.byref(info)):
+        return ""
+    return info.dli_sname.decode() if info.dli_sname else ""
+
+
+@functools.cache
+def syclop_patch_works() -> bool:
+    """Whether `patch_grid_projection` gives a grid that locates states correctly here."""
+    from ompl import base as ob
+    from ompl import control as oc
+
+    space, b = _unit_se2(ob)
+
+    class _Probe(oc.GridDecomposition):  # type: ignore[misc, name-defined]
+        def project(self, st: object, coord: object) -> None:
+            pass
+
+        def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
+                            st: object) -> None:
+            sampler.sampleUniform(st)  # type: ignore[attr-defined]
+
+    grid = _Probe(4, 2, b)
+    return patch_grid_projection(grid, (0.0, 0.0)) and _locates_apart(grid, space)

@@ -302,6 +302,11 @@ class CollisionWorld:
         """Replace the moving intruders (constant-velocity tracks)."""
         self._intruders = IntruderSet.of(list(intruders))
 
+    @property
+    def has_intruders(self) -> bool:
+        """True when moving intruders are set (time-indexed queries then matter)."""
+        return len(self._intruders) > 0
+
     # ----------------------------------------------------------------- queries
     def statistics(self) -> WorldStatistics:
         return WorldStatistics(self._n_point, self._n_segment, self._n_layer_point,

@@ -49,6 +49,7 @@ from planning.ddrrt.queries import LayerQueries
 from planning.ddrrt.routing import LayerChange, MapRouter, Router, RoutesRouter, Transition
 from planning.ddrrt.sampling import DEFAULT_SAMPLER, SamplerKind, in_cell, in_cells, map_one
 from planning.ddrrt.sdr import SdrAction, SdrOutcome, SdrSchedule
+from planning.ddrrt.shorten import shorten
 from planning.ddrrt.steering import Extension, Steering
 from planning.ddrrt.tree import PSI, Continuation, Forest, T, X, Y
 from planning.protocols import CollisionChecker, PlanStatus, StopCondition, never_stop
@@ -161,6 +162,14 @@ class DdrrtParams:
     # cell), a new SDR node with a free straight line to the active waypoint roots a new tree
     # and hands back to PDR at 100 % (one motion query per new node).
     sdr_sight_breach: bool = True
+    # Path shortening after success (ours, `shorten`): greedy Dubins shortcuts between the
+    # branch's nodes, at most `shorten_max_checks` motion queries (counted in `checks`).
+    shorten: bool = True
+    shorten_max_checks: int = 32
+    shorten_max_failures: int | None = 6  # stop after this many blocked tries in a row
+    # … only when the branch is longer than (1 + this) × the planned polyline (start, the
+    # problem's waypoints, goal); None: always
+    shorten_min_excess: float | None = 0.0
     budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5
@@ -239,6 +248,7 @@ class PlanResult:
     layer_change: LayerChange | None = None
     decision_sample: int | None = None  # seed count of the first collision (obstacle seen)
     decision_s: float | None = None  # clock time from first collision to the outcome
+    length_unshortened_m: float | None = None  # the branch's length before `shorten`
 
     @property
     def success(self) -> bool:
@@ -275,6 +285,7 @@ class _Run:
     sdr_retries: int = 0
     goal_extended: set[tuple[int, int, int]] = field(default_factory=set)
     lateral: tuple[int, ...] = ()  # cells added beside the SDR window (ours)
+    planned_length_m: float = 0.0  # start → the problem's waypoints → goal polyline
     sdr_box: tuple[float, float, float, float, float, float] | None = None
     # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
 
@@ -781,6 +792,8 @@ class DDRRT:
                    problem.layer, s.alt_amsl_m, AdaptiveBias.start(p.bias_rule),
                    LayerQueries(self.checker, problem.layer, s.alt_amsl_m, p.time_indexed))
         run.clock = clock
+        poly = np.vstack([[s.x_m, s.y_m], problem.waypoints])
+        run.planned_length_m = float(np.hypot(*np.diff(poly, axis=0).T).sum())
         self._last = run
         forest.add((s.x_m, s.y_m, s.alt_amsl_m, s.heading_rad, s.t_s), -1, 0.0, 0.0)
         run.node_sample.append(0)
@@ -961,12 +974,15 @@ class DDRRT:
             waypoints=res.waypoints, layer=res.layer, samples=base.samples + res.samples,
             nodes=base.nodes + res.nodes, checks=base.checks + res.checks,
             collisions=np.concatenate([base.collisions, res.collisions]),
-            decision_s=base.decision_s)
+            decision_s=base.decision_s,
+            length_unshortened_m=None if res.length_unshortened_m is None
+            else head.length_m + res.length_unshortened_m)
 
     def _result(self, run: _Run, status: PlanStatus, node: int | None,
                 clock: Callable[[], float] | None, path: Continuation | None = None,
                 layer_change: LayerChange | None = None) -> PlanResult:
         f = run.forest
+        unshortened: float | None = None
         if path is None and f.n > 0 and status not in (PlanStatus.INVALID_START,
                                                        PlanStatus.INVALID_GOAL):
             if node is None:
@@ -974,6 +990,18 @@ class DDRRT:
                 node = int(np.argmin(np.hypot(f.pose[: f.n, X] - goal[0],
                                               f.pose[: f.n, Y] - goal[1])))
             path = Continuation.from_forest(f, node)
+            excess = self.params.shorten_min_excess
+            if (status is PlanStatus.EXACT and self.params.shorten and (
+                    excess is None or path.length_m > (1.0 + excess) * run.planned_length_m)):
+                unshortened = path.length_m
+                path = shorten(path, run.queries, turn_radius_m=self.params.turn_radius_m,
+                               airspeed_mps=self.params.airspeed_mps,
+                               max_checks=self.params.shorten_max_checks,
+                               chord_tol_m=self.params.chord_tol_m,
+                               max_chord_m=self.params.max_chord_m,
+                               max_failures=self.params.shorten_max_failures,
+                               recheck_in_time=bool(getattr(self.checker, "has_intruders",
+                                                            True))).path
         if status is PlanStatus.APPROXIMATE and f.n <= 1:
             status = PlanStatus.TIMEOUT
         decision_s = None
@@ -990,7 +1018,7 @@ class DDRRT:
             forest_tree=f.tree[: f.n].copy(),
             forest_sample=np.asarray(run.node_sample[: f.n], dtype=np.int64),
             layer_change=layer_change, decision_sample=run.first_collision_sample,
-            decision_s=decision_s)
+            decision_s=decision_s, length_unshortened_m=unshortened)
 
     def _snapshot(self, run: _Run) -> PlannerState:
         sched = run.schedule

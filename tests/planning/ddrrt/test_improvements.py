@@ -7,16 +7,27 @@ import time
 
 import numpy as np
 import pytest
+import shapely
 
 from planning import experiments as ex
+from planning.collision import CollisionWorld
 from planning.ddrrt import DDRRT, EventKind
+from planning.ddrrt.queries import LayerQueries
 from planning.ddrrt.routing import RoutesRouter
+from planning.ddrrt.shorten import shorten
+from planning.ddrrt.steering import arc_point
+from planning.ddrrt.tree import Continuation
 from planning.protocols import PlanStatus
 
 
 @pytest.fixture(scope="module")
 def jacksboro() -> ex.Case:
     return ex.jacksboro_case()
+
+
+@pytest.fixture(scope="module")
+def waypoint() -> ex.Case:
+    return ex.academic_case("waypoint")
 
 
 def _solve(case: ex.Case, seed: int, **over: object):  # type: ignore[no-untyped-def]
@@ -67,3 +78,87 @@ def test_lateral_window_is_deterministic(jacksboro: ex.Case) -> None:
     assert a.status is b.status and a.checks == b.checks and a.samples == b.samples
     assert a.path is not None and b.path is not None
     np.testing.assert_array_equal(a.path.poses, b.path.poses)
+
+
+# ---------------------------------------------------------------------- path shortening
+def _zigzag(n: int = 9, turn_radius_m: float | None = None) -> Continuation:
+    """A holonomic zig-zag (straight edges) or a fixed-wing S-chain of arcs of radius R."""
+    if not turn_radius_m:
+        x = np.linspace(0.0, 4000.0, n)
+        y = np.where(np.arange(n) % 2 == 0, 0.0, 400.0)
+        head = np.concatenate([[0.0], np.arctan2(np.diff(y), np.diff(x))])
+        seg = np.hypot(np.diff(x), np.diff(y))
+        t = np.concatenate([[0.0], np.cumsum(seg)]) / 30.0
+        poses = np.column_stack([x, y, np.full(n, 450.0), head, t])
+        return Continuation(poses, np.zeros(n - 1), seg)
+    poses = [np.array([0.0, 0.0, 450.0, 0.0, 0.0])]
+    ks, ls = [], []
+    for i in range(n - 1):
+        k = (1.0 if i % 2 == 0 else -1.0) / turn_radius_m
+        s = 0.5 * turn_radius_m
+        x, y, psi = arc_point(poses[-1][0], poses[-1][1], poses[-1][3], k, s)
+        poses.append(np.array([x, y, 450.0, psi, poses[-1][4] + s / 30.0]))
+        ks.append(k)
+        ls.append(s)
+    return Continuation(np.array(poses), np.array(ks), np.array(ls))
+
+
+def _empty_queries(time_indexed: bool = False) -> LayerQueries:
+    world = CollisionWorld.from_layers((-5000.0, -5000.0, 9000.0, 9000.0),
+                                       [(300.0, 600.0, shapely.Polygon())], 15.0)
+    return LayerQueries(world, 0, 450.0, time_indexed)
+
+
+def test_shorten_holonomic_zigzag_in_free_space_is_one_straight_edge() -> None:
+    path = _zigzag()
+    q = _empty_queries()
+    res = shorten(path, q, turn_radius_m=None, airspeed_mps=30.0)
+    assert res.shortcuts == 1 and res.checks == 1 == q.checks
+    assert res.path.length_m == pytest.approx(4000.0)
+    assert res.length_before_m == pytest.approx(path.length_m) and res.length_after_m < 4100
+    np.testing.assert_allclose(res.path.poses[-1, :2], path.poses[-1, :2])
+    assert res.path.poses[-1, 4] == pytest.approx(4000.0 / 30.0)  # arrives earlier
+
+
+def test_shorten_fixed_wing_keeps_curvature_and_end_pose() -> None:
+    r = 250.0
+    path = _zigzag(13, r)
+    res = shorten(path, _empty_queries(), turn_radius_m=r, airspeed_mps=30.0)
+    assert res.length_after_m < res.length_before_m
+    assert res.path.max_curvature_per_m <= 1.0 / r + 1e-9
+    np.testing.assert_allclose(res.path.poses[-1, [0, 1, 3]], path.poses[-1, [0, 1, 3]],
+                               atol=1e-6)
+    dense = res.path.sample(5.0)
+    assert ex.curvature_ok(dense[:, :2], r)
+    steps = np.hypot(*np.diff(dense[:, :2], axis=0).T)
+    assert steps.max() <= 5.0 + 1e-6  # continuous: no jump between edges
+
+
+def test_shorten_respects_the_check_budget_and_obstacles() -> None:
+    path = _zigzag()
+    wall = shapely.box(1900.0, -1000.0, 2100.0, 1000.0)  # blocks every shortcut across x=2000
+    world = CollisionWorld.from_layers((-5000.0, -5000.0, 9000.0, 9000.0),
+                                       [(300.0, 600.0, wall)], 15.0)
+    q = LayerQueries(world, 0, 450.0, False)
+    res = shorten(path, q, turn_radius_m=None, airspeed_mps=30.0, max_checks=3,
+                  max_failures=None)
+    assert res.checks <= 3 and q.checks == res.checks
+    assert res.length_after_m <= res.length_before_m
+
+
+def test_planner_shortens_the_academic_continuation(waypoint: ex.Case) -> None:
+    for seed in range(3):
+        raw = _solve(waypoint, seed, shorten=False)
+        short = _solve(waypoint, seed)
+        assert raw.status is PlanStatus.EXACT and short.status is PlanStatus.EXACT
+        assert raw.path is not None and short.path is not None
+        # the planning is the same; only the post-pass differs, and its queries are counted
+        assert short.samples == raw.samples and short.nodes == raw.nodes
+        assert raw.checks <= short.checks <= raw.checks + 32 + 1
+        if short.length_unshortened_m is not None:
+            assert short.length_unshortened_m == pytest.approx(raw.path.length_m)
+        assert short.path.length_m <= raw.path.length_m + 1e-6
+        dense = short.path.sample(5.0)
+        assert waypoint.truth_clearance_m(dense[:, :2]) >= waypoint.radius_m - 1.0
+        assert ex.curvature_ok(dense[:, :2], waypoint.turn_radius_m)
+        assert np.linalg.norm(dense[-1, :2] - np.asarray(waypoint.goal_xy)) <= 60.0 + 1e-6

@@ -171,7 +171,7 @@ def test_stop_condition_returns_the_best_partial(waypoint_case: ex.Case) -> None
 
 
 def test_bounded_extension_steps_are_v_dt(waypoint_case: ex.Case) -> None:
-    _, res = _solve(waypoint_case, 0, step_s=2.0)
+    _, res = _solve(waypoint_case, 0, step_s=2.0, shorten=False)  # the tree's own edges
     steps = res.path.length_per_edge_m
     assert steps.max() <= 30.0 * 2.0 + 1e-9
     assert _ground_truth_ok(waypoint_case, res.path.sample(5.0)[:, :2])

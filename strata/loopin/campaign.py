@@ -3,7 +3,9 @@ run in parallel with Dask, with the same cases planned offline by the baseline p
 
 `generate_cases(...)` draws each case from its own seed: a flyable route across a layer
 (`strata.loopin.demo.pick_route`), 1–2 hidden cylinders on or near the route, an intruder on
-a head-on or crossing collision course with probability 0.3, wind 0–8 m/s. Each Dask task
+a head-on or crossing collision course with probability 0.3, wind 0–8 m/s, and with
+probability 0.1 a hidden dome over the goal taller than every layer (no safe path exists:
+the expected answer is a declared fallback without a collision). Each Dask task
 (`run_case`) flies one case as a loop-in (SITL + daemon subprocesses, hard timeouts: a task
 cannot hang) and then plans the same world offline with each baseline planner
 (`planning.experiments.run_planner` + `judge`: the daemon cannot swap planners, so the
@@ -33,8 +35,8 @@ BASELINES = ("ddrrt", "goal_biased_rrt", "rrt")
 CSV_COLUMNS = ("case", "seed", "outcome", "passed", "reached_goal", "collisions",
                "min_clearance_m", "min_terrain_clearance_m", "reroutes", "layer_changes",
                "fallbacks", "threats", "latency_median_s", "latency_max_s", "route_length_m",
-               "wall_s", "n_obstacles", "intruder", "wind_mps", "safe_path_known", "verdict",
-               "detail")
+               "wall_s", "n_obstacles", "intruder", "wind_mps", "blocked", "safe_path_known",
+               "verdict", "detail")
 
 
 @dataclass(frozen=True)
@@ -52,11 +54,14 @@ class CampaignCase:
     alt_amsl_m: float
     layer: int
     obstacles: tuple[tuple[float, float, float], ...]  # route fraction, lateral m, radius m
+    blocked: bool = False  # a dome over the goal: no safe path, fallback expected
 
 
 def generate_cases(sta_map: Any, map_path: Path, dem: Path, crs: str | None, runs: int,
-                   seed: int, out: Path, *, speedup: float = 5.0) -> list[CampaignCase]:
-    """Write `runs` seeded loop-in scenarios into out/cases/ (see the module docstring)."""
+                   seed: int, out: Path, *, speedup: float = 5.0,
+                   blocked_share: float = 0.1) -> list[CampaignCase]:
+    """Write `runs` seeded loop-in scenarios into out/cases/ (see the module docstring);
+    `blocked_share` of them have a dome over the goal (no safe path: fallback expected)."""
     cases_dir = out / "cases"
     cases_dir.mkdir(parents=True, exist_ok=True)
     cases = []
@@ -73,6 +78,13 @@ def generate_cases(sta_map: Any, map_path: Path, dem: Path, crs: str | None, run
         if rng.random() < 0.3:
             intruder = "head_on" if rng.random() < 0.5 else "crossing"
         wind = float(rng.uniform(0.0, 8.0))
+        wind_from = float(rng.uniform(0.0, 360.0))
+        intruder_draw = (float(rng.uniform(0.4, 0.7)), float(rng.uniform(20.0, 40.0)))
+        # 1 case in 10: a dome over the goal, taller than every layer — no safe path exists,
+        # and the right answer is a declared fallback without a collision.
+        blocked = bool(rng.random() < blocked_share)
+        length = float(np.hypot(route.goal_xy[0] - route.start_xy[0],
+                                route.goal_xy[1] - route.start_xy[1]))
         data: dict[str, Any] = {
             "name": f"case-{i:04d}", "seed": s,
             "map": {"sta": str(map_path.resolve())},
@@ -80,23 +92,27 @@ def generate_cases(sta_map: Any, map_path: Path, dem: Path, crs: str | None, run
                       "alt_amsl_m": route.alt_amsl_m, "airspeed_mps": 30.0,
                       "max_bank_deg": 40.0},
             "dem": {"path": str(dem.resolve()), **({"crs": crs} if crs else {})},
-            "wind": {"speed_mps": wind, "from_deg": float(rng.uniform(0.0, 360.0))},
+            "wind": {"speed_mps": wind, "from_deg": wind_from},
             "obstacle": [{"name": f"hidden{k}", "route_fraction": f, "lateral_offset_m": d,
                           "radius_m": r, "height_agl_m": 400.0}
                          for k, (f, d, r) in enumerate(obstacles)],
             "daemon": dict(DAEMON_OPTIONS),
             "loopin": {"speedup": speedup, "timeout_s": 200.0},
-            "expect": {"outcome": "reached_goal"},
+            "expect": {"outcome": "fallback" if blocked else "reached_goal"},
         }
+        if blocked:
+            r_dome = min(1500.0, 0.45 * length)
+            obstacles.append((0.95, 0.0, r_dome))
+            data["obstacle"].append({"name": "dome", "route_fraction": 0.95,
+                                     "radius_m": r_dome, "top_amsl_m": 9000.0})
         if intruder != "none":
-            data["intruder"] = [{"name": "intruder", "route_fraction":
-                                 float(rng.uniform(0.4, 0.7)), "approach": intruder,
-                                 "speed_mps": float(rng.uniform(20.0, 40.0))}]
+            data["intruder"] = [{"name": "intruder", "route_fraction": intruder_draw[0],
+                                 "approach": intruder, "speed_mps": intruder_draw[1]}]
         p = cases_dir / f"case-{i:04d}.toml"
         write_text_atomic(p, toml_text(data))
         cases.append(CampaignCase(i, s, p, n_obs, intruder, wind, route.start_xy,
                                   route.goal_xy, route.alt_amsl_m, route.layer,
-                                  tuple(obstacles)))
+                                  tuple(obstacles), blocked))
     return cases
 
 
@@ -172,7 +188,7 @@ def run_case(case: CampaignCase, out_dir: str, map_path: str,
         row = {"case": case.index, "seed": case.seed, "outcome": "crashed", "passed": False,
                "detail": f"{type(exc).__name__}: {exc}"[:200]}
     row.update({"n_obstacles": case.n_obstacles, "intruder": case.intruder,
-                "wind_mps": round(case.wind_mps, 2)})
+                "wind_mps": round(case.wind_mps, 2), "blocked": case.blocked})
     try:
         base = offline_baselines(case, map_path, planners)
     except Exception as exc:

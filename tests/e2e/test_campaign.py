@@ -42,8 +42,9 @@ def test_cases_are_seeded_and_place_objects_near_the_route(jacksboro, tmp_path: 
     assert ta != [p.path.read_text() for p in c]
     for case in a:
         data = tomllib.loads(case.path.read_text())
-        assert 1 <= len(data["obstacle"]) <= 2
-        for ob in data["obstacle"]:
+        hidden = [ob for ob in data["obstacle"] if ob["name"] != "dome"]
+        assert 1 <= len(hidden) <= 2 and len(data["obstacle"]) - len(hidden) == case.blocked
+        for ob in hidden:
             assert 0.3 <= ob["route_fraction"] <= 0.7 and 20 <= ob["radius_m"] <= 60
         assert m.is_free(__import__("numpy").array([case.start_xy, case.goal_xy]),
                          case.layer).all()
@@ -126,3 +127,17 @@ def test_verdicts_separate_collisions_and_fallbacks_by_known_safe_paths(tmp_path
     assert back[0]["min_clearance_m"] == 80.5 and back[0]["safe_path_known"] is True
     assert back[3]["collisions"] == 2 and back[1]["outcome"] == "fallback"
     assert summarise(back, ()) == s
+
+
+def test_blocked_cases_put_a_dome_over_the_goal_and_expect_a_fallback(jacksboro,
+                                                                       tmp_path: Path) -> None:
+    m, map_path, dem = jacksboro
+    cases = generate_cases(m, map_path, dem, None, 2, 3, tmp_path, blocked_share=1.0)
+    for case in cases:
+        data = tomllib.loads(case.path.read_text())
+        dome = data["obstacle"][-1]
+        assert case.blocked and dome["name"] == "dome" and dome["top_amsl_m"] > 5000.0
+        assert data["expect"]["outcome"] == "fallback"
+        assert case.obstacles[-1][0] == 0.95
+    assert not any(c.blocked for c in generate_cases(m, map_path, dem, None, 3, 3,
+                                                     tmp_path / "n", blocked_share=0.0))

@@ -50,7 +50,8 @@ class OmplParams:
     goal_tol_m: float = 60.0
     chord_tol_m: float = 1.0
     range_m: float | None = None  # None: OMPL's default (a fraction of the extent)
-    syclop_cells: int = 16  # grid cells per side of Syclop's decomposition
+    syclop_cells: int | None = None  # grid cells per side; None: cells of ~syclop_cell_m
+    syclop_cell_m: float = 1000.0  # side of a grid cell when syclop_cells is None
     syclop_step_s: float = 2.0  # propagation step (the DDRRT's simulation step Δt)
     syclop_max_steps: int = 10  # a control is held 1…10 steps
     syclop_estimate_raster: int = 200  # points per side answering the free-volume estimate
@@ -228,7 +229,9 @@ class OmplPlanner:
         (start, goal samples, free-volume estimates) are point queries. Out-of-domain states
         are refused by the world.
 
-        Decomposition: a `syclop_cells`² grid over the domain, its projection made to work by
+        Decomposition: a `syclop_cells`² grid over the domain (default: cells of about
+        `syclop_cell_m`, 1 km: on the 31 km Grand Canyon plateau 16 cells a side solved 1 run
+        in 3, 32 cells 3 in 3), its projection made to work by
         `patch_grid_projection` (OMPL 2.0.1's Python ``project`` cannot return coordinates);
         if that patch cannot be verified here, one cell (Syclop then samples the whole domain
         with a trivial lead: a control-based RRT) and the record's `detail` says so.
@@ -321,7 +324,8 @@ class OmplPlanner:
                 st.setX(coord[0])  # type: ignore[index, attr-defined]
                 st.setY(coord[1])  # type: ignore[index, attr-defined]
 
-        cells = p.syclop_cells
+        cells = p.syclop_cells or int(np.clip(round(max(xmax - xmin, ymax - ymin)
+                                                    / p.syclop_cell_m), 2, 64))
         grid = _Grid(cells, 2, bounds)
         how = "Python projection"
         if cells > 1 and not syclop_grid_works():

@@ -16,6 +16,9 @@ from planning.baselines.ompl_adapter import (
     OmplPlanner,
     dubins_car_arc,
     dubins_car_step,
+    patch_grid_projection,
+    syclop_grid_works,
+    syclop_patch_works,
 )
 from planning.collision import CollisionWorld
 from planning.ddrrt import AircraftState, PlanProblem
@@ -114,3 +117,51 @@ def test_geometric_adapters_count_one_check_per_state_or_motion_query(kind: str)
                       seed=0).solve(case.problem())
     assert calls[0] == run.checks + 2
     assert run.samples <= 300
+
+
+def test_the_patched_grid_locates_states_in_their_cells() -> None:
+    """OMPL 2.0.1's Python `project` cannot return coordinates (every state lands in cell
+    0); the patched grid must locate states where GridDecomposition's own indexing says."""
+    from ompl import base as ob
+    from ompl import control as oc
+
+    assert syclop_grid_works() or syclop_patch_works()
+    lo, hi, n = (-3000.0, 500.0), (7000.0, 4500.0), 5
+    space = ob.SE2StateSpace()
+    b = ob.RealVectorBounds(2)
+    for k in range(2):
+        b.setLow(k, lo[k])
+        b.setHigh(k, hi[k])
+    space.setBounds(b)
+
+    class Grid(oc.GridDecomposition):  # type: ignore[misc, name-defined]
+        def project(self, st: object, coord: object) -> None:
+            coord[0] = st.getX()  # type: ignore[index, attr-defined]
+            coord[1] = st.getY()  # type: ignore[index, attr-defined]
+
+        def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
+                            st: object) -> None:
+            sampler.sampleUniform(st)  # type: ignore[attr-defined]
+
+    grid = Grid(n, 2, b)
+    if not syclop_grid_works():
+        assert not patch_grid_projection(grid, (0.0, 0.0))  # wrong bounds: refused
+        assert patch_grid_projection(grid, lo)
+    rng = np.random.default_rng(0)
+    s = space.allocState()
+    for x, y in rng.uniform(lo, hi, size=(60, 2)):
+        s.setX(float(x))
+        s.setY(float(y))
+        s.setYaw(0.0)
+        gx = int((x - lo[0]) / (hi[0] - lo[0]) * n)
+        gy = int((y - lo[1]) / (hi[1] - lo[1]) * n)
+        assert grid.locateRegion(s) == gx * n + gy
+
+
+def test_syclop_solves_the_easy_world_on_a_real_grid() -> None:
+    case = ex.easy_case()
+    run, _ = ex.run_planner(case, "ompl_syclop", 0, lambda: 0.0)
+    assert "10×10 grid" in run.detail
+    check = ex.judge(case, run)
+    assert check.success and check.flyable and check.safe
+    assert run.samples <= case.total_samples and run.nodes <= run.samples + 1

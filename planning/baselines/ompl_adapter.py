@@ -11,15 +11,27 @@ All of them use the shared collision world through the same counted `LayerQuerie
   corner is cut between OMPL's discrete motion checks (DESIGN: OMPL's default 1 % spacing lets
   paths cut corners); holonomic: `RealVectorStateSpace(2)` and straight segments.
 - Syclop propagates a Dubins-car control system (ẋ = V cos ψ, ẏ = V sin ψ, ψ̇ = u,
-  |u| ≤ V/R) over a `GridDecomposition` of the domain; its validity checks are the state
-  checks OMPL makes along every propagation step.
+  |u| ≤ V/R, so every path is flyable by construction) over a `GridDecomposition` of the
+  domain; each propagation step OMPL checks is one motion query on that step's exact arc.
+
+Syclop in OMPL 2.0.1's Python bindings needed three repairs (session 2; before them it never
+returned a valid path):
+
+1. the decomposition's ``project`` override cannot return coordinates (the nanobind
+   trampoline passes a copy of the C++ vector), so every state fell in cell 0: the lead was
+   that one cell and the tree only grew inside it — `patch_grid_projection` replaces the
+   grid's C++ ``project`` slot with a verified ctypes callback;
+2. ``Syclop::solve`` returns EXACT_SOLUTION whenever it stored *any* path, its best
+   approximate one included — exactness is read from the problem definition;
+3. its free-volume estimate makes 100 000 validity calls before planning (not settable from
+   Python), which ate the whole check budget — answered from one raster query (not counted).
 
 Budget: OMPL's samplers cannot be replaced from Python, so the sample budget is enforced
 through the termination condition: geometric planners stop after `total_samples` motion
 queries (for RRT exactly one per sample; RRTConnect and RRT* make ≥ 1 per sample, so they get
-at most that many samples), Syclop after `syclop_check_factor × total_samples` state checks.
-`samples` in the record is that count. A `stop` condition (deadline) is polled too.
-Determinism: OMPL's global RNG is reseeded per run (`ompl.util.RNG.setSeed`).
+at most that many samples), Syclop after `total_samples` of its own samples (one per tree
+extension it attempts). `samples` in the record is that count. A `stop` condition (deadline)
+is polled too. Determinism: OMPL's global RNG is reseeded per run (`ompl.util.RNG.setSeed`).
 """
 
 from __future__ import annotations
@@ -226,8 +238,8 @@ class OmplPlanner:
         of that step, cut into chords within the chord tolerance, so nothing between two
         checked states is cut (a bare state check every ~45 m would let a step clip the
         rounded corner of an inflated obstacle by several metres). Other validity calls
-        (start, goal samples, free-volume estimates) are point queries. Out-of-domain states
-        are refused by the world.
+        (start, goal samples) are point queries. Out-of-domain states are refused by the
+        world.
 
         Decomposition: a `syclop_cells`² grid over the domain (default: cells of about
         `syclop_cell_m`, 1 km: on the 31 km Grand Canyon plateau 16 cells a side solved 1 run

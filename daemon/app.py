@@ -21,7 +21,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ import numpy as np
 from daemon import supervisor as sv
 from daemon.config import DaemonConfig, read_signing_key
 from daemon.contacts import ContactSource, IntruderTracker, ObstaclePoint, Pose, obstacle_points
+from daemon.fallback import FallbackChoice, FallbackPlan, LoiterChecker, choose_fallback
 from daemon.link import LinkEvent, LinkKeeper, MavlinkLink, default_streams
 from daemon.logs import DecisionLog, TlogWriter
 from daemon.mission_client import Download, MissionRevision, TransferStatus, UploadResult
@@ -42,6 +43,14 @@ from daemon.mission_items import (
     make_mission,
 )
 from daemon.monitor import threat_reason
+from daemon.obstacles import (
+    CELL_M,
+    CELL_Z_M,
+    PAD_Z_M,
+    ObstacleField,
+    accounted_mask,
+    nearest_layer,
+)
 from daemon.sdnotify import Notifier
 from daemon.telemetry import TelemetryModel
 from strata.errors import UserError
@@ -54,6 +63,9 @@ OBSTACLE_MEMORY_S = 30.0
 THREAT_CLEAR_S = 3.0
 THREAT_WATCH_PERIOD_S = 0.05  # the contact monitor runs at 20 Hz
 MISSION_FRESH_S = 10.0
+TRACK_PERIOD_S = 1.0  # the flown track kept for the fallback's centres: one point a second
+TRACK_POINTS = 180
+DEFAULT_MARGIN_M = 15.0  # the safety radius r without a map (a map's own inflation with one)
 LOOP_PERIOD_S = 0.01
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                               "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK",
@@ -213,6 +225,16 @@ class Daemon:
         self.bus: Any = None
         self._next_watch_s = float("-inf")
         self._next_publish_s = float("-inf")
+        self.track: deque[tuple[float, float, float]] = deque(maxlen=TRACK_POINTS)
+        self._next_track_s = float("-inf")
+        self._field: ObstacleField | None = None
+        self._field_key: tuple[Any, ...] | None = None
+        self._plan_keys: dict[int, frozenset[tuple[int, int, int]]] = {}
+        self._accounted: frozenset[tuple[int, int, int]] = frozenset()
+        self.loiter: FallbackPlan | None = None  # the fallback circle being flown, if any
+        self.margin_m = float(getattr(self._planner_port, "world_radius_m", 0.0)) or (
+            _map_radius_m(sta_map) if sta_map is not None else DEFAULT_MARGIN_M)
+        self._fallback_world: Any = None
         self.on_upload: Callable[[UploadResult, float], None] | None = None
         self.ready = threading.Event()
 
@@ -354,6 +376,11 @@ class Daemon:
             self.tracker = IntruderTracker(self.geo.to_local)
         while self.bus is not None and not self.bus.contacts.empty():
             self._on_zenoh_contact(self.bus.contacts.get_nowait(), now)
+        if now >= self._next_track_s:
+            pose = self._pose()
+            if pose is not None:
+                self._next_track_s = now + TRACK_PERIOD_S
+                self.track.append((pose.x_m, pose.y_m, pose.alt_amsl_m))
         if now >= self._next_watch_s:
             self._next_watch_s = now + THREAT_WATCH_PERIOD_S
             self._watch_threats(now)
@@ -396,6 +423,12 @@ class Daemon:
             if rep.mission is not None and rep.result in (UploadResult.ACCEPTED,
                                                           UploadResult.RESTORED):
                 self._set_mission(rep.mission, rep.result.value)
+            d = self._revision_decision
+            if rep.result is UploadResult.ACCEPTED and d is not None:
+                # hysteresis: the contacts this revision was planned around are judged
+                # against their prisms from now on, not the clearance sphere
+                self._accounted = self._plan_keys.get(d.plan_id, frozenset()) | \
+                    self._accounted
             if self.on_upload is not None:
                 self.on_upload(rep.result, rep.elapsed_s)
             self._step(sv.UploadFinished(self._clock(), sv.UploadOutcome(rep.result.value),
@@ -431,16 +464,18 @@ class Daemon:
         route = self._route_local()
         if pose is None or route is None:
             return
-        while self.obstacles and now - self.obstacles[0].received_s > OBSTACLE_MEMORY_S:
-            self.obstacles.popleft()
-        obs = np.array([[o.x_m, o.y_m, o.alt_amsl_m] for o in self.obstacles]).reshape(-1, 3)
+        field = self.obstacle_field(now, pose)
+        acc = accounted_mask(field.points, self._accounted)
+        boxes = _key_boxes(sorted(self._accounted), self.grow_m + 0.7 * self.margin_m,
+                           PAD_Z_M + 0.7 * self.margin_m) if acc.any() else None
         tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
         s = self.cfg.supervisor
         speed = max(self.telemetry.groundspeed_mps or 20.0, 10.0)
-        reason = threat_reason(np.array([pose.x_m, pose.y_m, pose.alt_amsl_m]), route, obs,
-                               tracks, r_safe_m=s.r_safe_m, lookahead_m=speed * s.lookahead_s,
-                               lookahead_s=s.lookahead_s,
-                               obstacle_clearance_m=s.obstacle_clearance_m, speed_mps=speed)
+        reason = threat_reason(np.array([pose.x_m, pose.y_m, pose.alt_amsl_m]), route,
+                               field.points[~acc], tracks, r_safe_m=s.r_safe_m,
+                               lookahead_m=speed * s.lookahead_s, lookahead_s=s.lookahead_s,
+                               obstacle_clearance_m=s.obstacle_clearance_m, speed_mps=speed,
+                               accounted_boxes=boxes)
         if reason is not None:
             self._last_threat_s = now
             if not self.state.threat or self.state.phase is sv.Phase.NOMINAL:
@@ -448,6 +483,30 @@ class Daemon:
         elif self.state.threat and self._last_threat_s is not None and \
                 now - self._last_threat_s > THREAT_CLEAR_S:
             self._step(sv.ThreatCleared(now))
+
+    @property
+    def grow_m(self) -> float:
+        """How far the obstacle prisms are grown beyond their cells: the clearance minus the
+        collision world's inflation (so with the inflation the clearance is kept)."""
+        return max(5.0, self.cfg.supervisor.obstacle_clearance_m - self.margin_m)
+
+    def obstacle_field(self, now: float, pose: Pose | None = None) -> ObstacleField:
+        """The remembered obstacle points (expired ones dropped) without those the map
+        explains, merged into prisms (`daemon.obstacles`); rebuilt only when the points or
+        the aircraft's layer changed."""
+        while self.obstacles and now - self.obstacles[0].received_s > OBSTACLE_MEMORY_S:
+            self.obstacles.popleft()
+        pose = pose or self._pose()
+        layer = nearest_layer(self._map, pose.alt_amsl_m) if pose is not None else None
+        obs = self.obstacles
+        key = (len(obs), obs[0].received_s if obs else None, obs[-1].received_s if obs
+               else None, id(obs[-1]) if obs else None, layer)
+        if self._field is None or key != self._field_key:
+            pts = np.array([[o.x_m, o.y_m, o.alt_amsl_m] for o in obs]).reshape(-1, 3)
+            self._field = ObstacleField.build(pts, sta_map=self._map, layer=layer,
+                                              grow_m=self.grow_m)
+            self._field_key = key
+        return self._field
 
     def _check_resume(self, now: float) -> None:
         if self.state.phase is not sv.Phase.RESUME:
@@ -485,6 +544,7 @@ class Daemon:
         elif isinstance(a, sv.CommandFallback):
             self._fallback(a)
         elif isinstance(a, sv.ResumeMission):
+            self.loiter = None
             self._set_mode(MODE_AUTO)
 
     def _plan_request(self, plan_id: int, reason: str) -> sv.PlanRequest | None:
@@ -495,15 +555,20 @@ class Daemon:
             return None
         now = self._clock()
         tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
+        field = self.obstacle_field(now, pose)
+        self._plan_keys = {plan_id: field.key_set()}
+        loiter = self.loiter.circle if self.loiter is not None else None
         return sv.PlanRequest(
             plan_id=plan_id, now_s=now, position=(pose.x_m, pose.y_m, pose.alt_amsl_m),
             velocity_mps=(pose.vx_mps, pose.vy_mps, pose.vz_mps),
             course_rad=math.atan2(pose.vy_mps, pose.vx_mps),
             airspeed_mps=self.telemetry.airspeed_mps or 20.0, current_seq=cur,
             route=tuple(route),
-            obstacles=tuple((o.x_m, o.y_m, o.alt_amsl_m) for o in self.obstacles),
+            obstacles=tuple(map(tuple, field.points.tolist())),
             intruders=tuple(((t.x_m, t.y_m, t.alt_amsl_m), (t.vx_mps, t.vy_mps, t.vz_mps))
-                            for t in tracks), reason=reason)
+                            for t in tracks), reason=reason, prisms=field.prisms,
+            loiter=None if loiter is None else (loiter.x_m, loiter.y_m, loiter.alt_amsl_m,
+                                                loiter.radius_m))
 
     # -- commands --------------------------------------------------------------------------
     def _start_revision(self, d: sv.PlannerDecision) -> None:
@@ -515,6 +580,7 @@ class Daemon:
         target, first_new = build_revision(self.mission, self.telemetry.current_seq, d,
                                            self.geo, self._home_alt_m())
         self._revision_first_new = first_new
+        self._revision_decision = d
         # a mission verified moments ago whose count the autopilot still reports is not
         # read again (saves a round of the read-back); otherwise the revision reads first
         total = self.telemetry.mission_total
@@ -542,21 +608,68 @@ class Daemon:
             if d.tree_edges:
                 self.bus.publish("planner/tree", {"plan_id": d.plan_id, "edges": d.tree_edges})
 
+    def choose_fallback(self, a: sv.CommandFallback) -> FallbackPlan | None:
+        """The fallback circle to fly (`daemon.fallback.choose_fallback`) against the map's
+        layer, the sensed obstacle prisms and the predicted intruders; None without a
+        position (then a plain LOITER/RTL)."""
+        pose = self._pose()
+        if pose is None:
+            return None
+        now = self._clock()
+        field = self.obstacle_field(now, pose)
+        tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
+        world = None
+        cells = None
+        if self._map is not None:
+            from daemon.planner_adapter import add_sensed
+            from planning.collision import CollisionWorld
+
+            if self._fallback_world is None:
+                self._fallback_world = CollisionWorld.from_map(self._map)
+            world = self._fallback_world
+            world.clear_sensed()
+            add_sensed(world, field.points, field.prisms, self.cfg.supervisor.obstacle_clearance_m)
+            cells = _safe_cell_centres(self._map, pose, self.track)
+        checker = LoiterChecker(world, prisms=field.prisms, intruders=[
+            ((t.x_m, t.y_m, t.alt_amsl_m), (t.vx_mps, t.vy_mps, t.vz_mps)) for t in tracks],
+            r_safe_m=self.cfg.supervisor.r_safe_m, margin_m=self.margin_m)
+        ac = self.cfg.aircraft
+        v = max(self.telemetry.airspeed_mps or ac.airspeed_mps, ac.airspeed_mps)
+        from daemon.planner_adapter import turn_radius_m
+
+        return choose_fallback(
+            a.kind, checker, position=(pose.x_m, pose.y_m, pose.alt_amsl_m),
+            course_rad=math.atan2(pose.vy_mps, pose.vx_mps) if math.hypot(
+                pose.vx_mps, pose.vy_mps) > 1.0 else math.pi / 2 - pose.yaw_rad,
+            track=np.array(self.track).reshape(-1, 3), loiter_radius_m=ac.loiter_radius_m,
+            min_turn_radius_m=turn_radius_m(v + 5.0, ac.max_bank_deg), climb_m=a.climb_m,
+            cell_centres=cells)
+
     def _fallback(self, a: sv.CommandFallback) -> None:
         self._commands += 1
-        if a.kind is sv.FallbackKind.RTL:
+        plan = self.choose_fallback(a)
+        self.loiter = None
+        if plan is None:
+            self._note("fallback", choice="rtl" if a.kind is sv.FallbackKind.RTL else
+                       "loiter", reason="no position: plain mode change")
+            self._set_mode(MODE_RTL if a.kind is sv.FallbackKind.RTL else MODE_LOITER)
+            return
+        self._note("fallback", choice=plan.choice.value, reason=plan.reason,
+                   checked=plan.candidates_checked,
+                   circle=None if plan.circle is None else asdict(plan.circle))
+        if plan.choice is FallbackChoice.RTL or plan.circle is None or self.geo is None:
             self._set_mode(MODE_RTL)
-        elif a.kind is sv.FallbackKind.LOITER:
-            self._set_mode(MODE_LOITER)
-        else:
-            p = self.telemetry.position
-            if p is None:
-                self._set_mode(MODE_LOITER)
-                return
-            self.link.send(self.link.mav.command_int_encode(
-                self.keeper.target_system, self.keeper.target_component, MAV_FRAME_GLOBAL,
-                MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, float("nan"),
-                round(p.lat_deg * 1e7), round(p.lon_deg * 1e7), p.alt_amsl_m + a.climb_m))
+            return
+        self.loiter = plan
+        c = plan.circle
+        lat, lon = self.geo.to_wgs84(c.x_m, c.y_m)
+        # DO_REPOSITION (change mode → GUIDED): fly to the centre and loiter there; param3
+        # the loiter radius (ArduPlane honours it; one that ignores it flies its own
+        # WP_LOITER_RAD, which the circle was checked at as well)
+        self.link.send(self.link.mav.command_int_encode(
+            self.keeper.target_system, self.keeper.target_component, MAV_FRAME_GLOBAL,
+            MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, c.radius_m, float("nan"),
+            round(lat * 1e7), round(lon * 1e7), c.alt_amsl_m))
 
     def _set_mode(self, custom_mode: int) -> None:
         self._commands += 1
@@ -618,6 +731,44 @@ class Daemon:
                                 getattr(getattr(self, "_worker", None), "runs", 0))
 
 
+def _map_radius_m(sta_map: Any) -> float:
+    params = getattr(sta_map, "params", {}) or {}
+    for k in ("safety_radius_m", "radius_m", "inflation_m", "inflate_m"):
+        if k in params:
+            return float(params[k])
+    return DEFAULT_MARGIN_M
+
+
+def _key_boxes(keys: Any, grow_m: float, pad_z_m: float) -> np.ndarray:
+    """(K, 6) boxes of grid cells `keys` (K, 3) grown by `grow_m` / `pad_z_m`."""
+    k = np.asarray(keys, dtype=float).reshape(-1, 3)
+    lo = np.column_stack([k[:, 0] * CELL_M - grow_m, k[:, 1] * CELL_M - grow_m,
+                          k[:, 2] * CELL_Z_M - pad_z_m])
+    hi = np.column_stack([(k[:, 0] + 1) * CELL_M + grow_m, (k[:, 1] + 1) * CELL_M + grow_m,
+                          (k[:, 2] + 1) * CELL_Z_M + pad_z_m])
+    return np.hstack([lo, hi])
+
+
+def _safe_cell_centres(sta_map: Any, pose: Pose, track: Any) -> np.ndarray | None:
+    """Centres (N, 2) of the free cells the aircraft and its recent track are in (C_safe,
+    the last safe cells), newest first, on the aircraft's layer."""
+    from sta_maps.model import trapezoid_centroid
+
+    layer = sta_map.layer_of_altitude(pose.alt_amsl_m)
+    if layer is None:
+        return None
+    pts = np.vstack([[[pose.x_m, pose.y_m]], np.array(track, dtype=float).reshape(-1, 3)[
+        ::-1, :2]])
+    cells = sta_map.locate(pts, layer)
+    seen: list[int] = []
+    for c in cells.tolist():
+        if c >= 0 and c not in seen:
+            seen.append(c)
+    if not seen:
+        return None
+    return trapezoid_centroid(np.asarray(sta_map.cell_geom)[seen])
+
+
 def build_revision(mission: Mission, current_seq: int, d: sv.PlannerDecision, geo: Geo,
                    home_alt_m: float) -> tuple[Mission, int]:
     """The revised mission for decision `d`, and the index of its first new item.
@@ -641,6 +792,9 @@ def build_revision(mission: Mission, current_seq: int, d: sv.PlannerDecision, ge
         new.append(MissionItem(seq=0, frame=MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                command=MAV_CMD_NAV_WAYPOINT, x_e7=round(lat * 1e7),
                                y_e7=round(lon * 1e7), z_m=alt - home_alt_m))
+    if d.rest_alt_amsl_m is not None:
+        rest = [replace(it, z_m=d.rest_alt_amsl_m - (home_alt_m if it.frame in (3, 6) else 0.0))
+                if it.command == MAV_CMD_NAV_WAYPOINT else it for it in rest]
     span = len(mission) - keep - len(rest)
     if rest and new and len(new) < span:
         # keep the count (and every later item's index): repeat the last detour waypoint, so

@@ -61,6 +61,13 @@ class SupervisorSection:
 
 
 @dataclass(frozen=True)
+class AircraftConfig:
+    airspeed_mps: float = 30.0  # cruise airspeed the planner assumes
+    max_bank_deg: float = 40.0  # bank limit: turn radius R = V²/(g·tan φ)
+    loiter_radius_m: float = 150.0  # the autopilot's loiter radius (ArduPlane WP_LOITER_RAD)
+
+
+@dataclass(frozen=True)
 class ZenohConfig:
     enabled: bool = True
     mode: str = "peer"  # peer | client
@@ -89,6 +96,7 @@ class DaemonConfig:
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     map: MapConfig = field(default_factory=MapConfig)
     supervisor: SupervisorSection = field(default_factory=SupervisorSection)
+    aircraft: AircraftConfig = field(default_factory=AircraftConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     logs: LogsConfig = field(default_factory=LogsConfig)
 
@@ -114,6 +122,9 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "supervisor.climb_m": (_positive, "> 0"),
     "supervisor.lookahead_s": (_positive, "> 0"),
     "supervisor.planner_budget_s": (_positive, "> 0"),
+    "aircraft.airspeed_mps": (lambda v: 5 <= v <= 150, "in 5..150"),
+    "aircraft.max_bank_deg": (lambda v: 5 <= v <= 75, "in 5..75"),
+    "aircraft.loiter_radius_m": (lambda v: 10 <= v <= 5000, "in 10..5000"),
     "zenoh.mode": (lambda v: v in ("peer", "client"), "peer|client"),
     "zenoh.publish_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
     "logs.max_bytes": (lambda v: v >= 10_000, ">= 10000"),
@@ -205,9 +216,16 @@ def with_overrides(cfg: DaemonConfig, *, connect: str | None = None,
                    vehicle: str | None = None, zenoh_enabled: bool | None = None,
                    zenoh_listen: tuple[str, ...] | None = None,
                    zenoh_connect: tuple[str, ...] | None = None,
-                   time_scale: float | None = None) -> DaemonConfig:
+                   time_scale: float | None = None, airspeed_mps: float | None = None,
+                   max_bank_deg: float | None = None) -> DaemonConfig:
     """Apply command-line overrides (validated like the file)."""
     src = "command line"
+    if airspeed_mps is not None:
+        cfg = replace(cfg, aircraft=replace(cfg.aircraft, airspeed_mps=_coerce(
+            "aircraft.airspeed_mps", airspeed_mps, 1.0, src)))
+    if max_bank_deg is not None:
+        cfg = replace(cfg, aircraft=replace(cfg.aircraft, max_bank_deg=_coerce(
+            "aircraft.max_bank_deg", max_bank_deg, 1.0, src)))
     if connect is not None:
         cfg = replace(cfg, mavlink=replace(cfg.mavlink, connect=_coerce(
             "mavlink.connect", connect, "", src)))

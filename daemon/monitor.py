@@ -10,6 +10,14 @@ the current velocity: the aircraft follows its route, and a revised route that t
 from an intruder must not read as still threatened while the aircraft is in the turn (the
 straight-line CPA re-triggered the planner on every detour). Vectorised over points and
 legs (numpy), pure.
+
+Hysteresis after a verified revision: contacts the revision was planned around (their grid
+cells were in the planner's obstacle prisms, `daemon.obstacles`) are passed as
+`accounted_boxes` and judged against those boxes — the geometry the planner kept the
+revised legs out of — instead of the clearance sphere: they re-trigger THREAT only if the
+legs ahead actually enter them (a climb over a wall passes 60 m above its top, inside the
+100 m sphere but outside the planned prism, and must not replan forever). New contacts are
+judged by the sphere.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from daemon.contacts import Track
+from daemon.obstacles import segments_hit_boxes
 
 
 def points_to_polyline_m(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
@@ -78,13 +87,21 @@ def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
                   obstacles: np.ndarray, tracks: Sequence[Track], *, r_safe_m: float,
                   lookahead_m: float, lookahead_s: float,
                   obstacle_clearance_m: float | None = None,
-                  speed_mps: float | None = None) -> str | None:
+                  speed_mps: float | None = None,
+                  accounted_boxes: np.ndarray | None = None) -> str | None:
     """Why the legs ahead are threatened, or None. Obstacle points count within
     `obstacle_clearance_m` (default `r_safe_m`), intruders by their CPA against `r_safe_m`:
     with `speed_mps`, against the legs ahead flown at that speed (within `lookahead_s`);
-    without, against the straight line at the current velocity (`Track.cpa`)."""
+    without, against the straight line at the current velocity (`Track.cpa`).
+    `accounted_boxes` (B, 6: lo xyz, hi xyz): contacts already planned around, a threat only
+    where the legs ahead enter their box."""
     clearance = r_safe_m if obstacle_clearance_m is None else obstacle_clearance_m
     poly = legs_ahead(position, route, lookahead_m)
+    if accounted_boxes is not None and len(accounted_boxes):
+        hit_box = segments_hit_boxes(poly[:-1], poly[1:], accounted_boxes)
+        if hit_box.any():
+            return f"{int(hit_box.sum())} planned-around obstacle cell(s) entered by the " \
+                   f"legs ahead"
     if len(obstacles):
         d = points_to_polyline_m(np.asarray(obstacles, dtype=float).reshape(-1, 3), poly)
         hit = d < clearance

@@ -21,6 +21,7 @@ DDRRT reports its trace when `solve` returns, not live.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -38,15 +39,84 @@ ESCAPE_LEGS_M = (500.0, 1000.0, 1500.0, 2000.0, 3000.0, 4000.0)  # parallel-leg 
 ESCAPE_SAMPLE_M = 50.0  # spacing of the free-cell samples along a leg
 
 
-def planner_for(sta_map: Any, cfg: Any) -> sv.PlannerPort:
-    """The DDRRT port for a loaded map; without a map, a port that never finds a solution."""
+GRAVITY_MPS2 = 9.80665
+LOITER_LEAD_S = (3.0, 5.0, 8.0, 12.0, 16.0)  # start candidates ahead on a loiter circle, s
+COURSE_LEAD_S = (2.0, 4.0, 6.0)  # start candidates ahead on the course, s
+
+
+def turn_radius_m(airspeed_mps: float, max_bank_deg: float) -> float:
+    """Minimum turn radius R = V²/(g·tan φ) (seed eq. 3.2.4), metres."""
+    return airspeed_mps ** 2 / (GRAVITY_MPS2 * math.tan(math.radians(max_bank_deg)))
+
+
+def ddrrt_params(airspeed_mps: float, max_bank_deg: float) -> Any:
+    """The DDRRT parameters of the flown aircraft: its airspeed and turn radius, and the free
+    extension (`step_s=None`) that `planning.experiments` uses (about twice as fast to a
+    decision as the V·Δt step on the Jacksboro demo situation)."""
+    from planning.ddrrt import DdrrtParams
+
+    return DdrrtParams(airspeed_mps=airspeed_mps,
+                       turn_radius_m=turn_radius_m(airspeed_mps, max_bank_deg), step_s=None)
+
+
+def planner_for(sta_map: Any, cfg: Any, *, stock: bool = False) -> sv.PlannerPort:
+    """The DDRRT port for a loaded map, its `DdrrtParams` from `cfg.aircraft` (airspeed,
+    bank limit → turn radius); `stock`: the DDRRT's default parameters (250 m turn radius).
+    Without a map, a port that never finds a solution."""
     if sta_map is None:
         from daemon.app import NoPlanner
 
         return NoPlanner()
+    a = cfg.aircraft
     return DdrrtPort(sta_map, r_safe_m=cfg.supervisor.r_safe_m,
                      obstacle_clearance_m=cfg.supervisor.obstacle_clearance_m,
-                     layer=cfg.map.layer if cfg.map.layer >= 0 else None)
+                     layer=cfg.map.layer if cfg.map.layer >= 0 else None,
+                     params=None if stock else ddrrt_params(a.airspeed_mps, a.max_bank_deg))
+
+
+def add_sensed(world: Any, obstacles: np.ndarray, prisms: Sequence[Any],
+               clearance_m: float) -> None:
+    """Add the sensed obstacles to `world`: the prisms when given (their footprints are
+    already grown to keep the clearance with the world's inflation), else one box per
+    point sized so the inflated box keeps `clearance_m`."""
+    if prisms:
+        for k, pr in enumerate(prisms):
+            world.add_obstacle(pr.footprint, pr.z_lo_m, pr.z_hi_m, id=f"p{k}")
+        return
+    half = max(OBSTACLE_BOX_HALF_M, clearance_m - world.radius_m)
+    for k, (ox, oy, oz) in enumerate(obstacles):
+        world.add_box(ox - half, oy - half, ox + half, oy + half,
+                      oz - OBSTACLE_BOX_HEIGHT_M, oz + OBSTACLE_BOX_HEIGHT_M, id=f"c{k}")
+
+
+def start_state(request: sv.PlanRequest, world: Any) -> tuple[float, float, float, float, str]:
+    """(x_m, y_m, alt_amsl_m, course_rad, why) the DDRRT starts from: the aircraft itself
+    when no loiter is flown and its position is free; during a loiter, the first free point
+    ahead on the circle (LOITER_LEAD_S of flight) with the circle's tangent heading — the
+    aircraft is there by the time the revision is uploaded, and a point on a circle chosen
+    clear is free where the aircraft itself, turning, may not be; otherwise the first free
+    point ahead on the course. The aircraft itself (perhaps not free) if none is."""
+    from daemon.fallback import LoiterCircle
+
+    x, y, alt = request.position
+    v = max(request.airspeed_mps, 10.0)
+    cands: list[tuple[float, float, float, float, str]] = []
+    if request.loiter is not None:
+        cx, cy, calt, r = request.loiter
+        circle = LoiterCircle(cx, cy, calt, r)
+        for t in LOITER_LEAD_S:
+            px, py, course = circle.point_ahead(x, y, v * t)
+            cands.append((px, py, alt, course, f"{t:g} s ahead on the loiter circle"))
+    else:
+        cands.append((x, y, alt, request.course_rad, "the aircraft"))
+    c, s_ = math.cos(request.course_rad), math.sin(request.course_rad)
+    cands += [(x + v * t * c, y + v * t * s_, alt, request.course_rad,
+               f"{t:g} s ahead on the course") for t in COURSE_LEAD_S]
+    xyz = np.array([[cx, cy, cz] for cx, cy, cz, _h, _w in cands])
+    free = world.points_free(xyz)
+    k = int(np.argmax(free)) if free.any() else 0
+    return cands[k] if free.any() else (x, y, alt, request.course_rad, "the aircraft (no "
+                                        "free start found)")
 
 
 def rejoin_index(route: np.ndarray, obstacles: np.ndarray, clearance_m: float) -> int:
@@ -81,15 +151,16 @@ class DdrrtPort:
                  layer: int | None = None, params: Any = None, seed: int = 0) -> None:
         from planning.collision import CollisionWorld
         from planning.ddrrt import DdrrtParams
-        from planning.ddrrt.routing import MapRouter
+        from planning.ddrrt.routing import RoutesRouter
 
         self.sta_map = sta_map
         self._world_factory: Callable[[], Any] = lambda: CollisionWorld.from_map(sta_map)
-        self._router = MapRouter(sta_map)
-        # build the lazy indexes now (cell locator, portal graphs: ~0.1–0.3 s on a
+        self.world_radius_m = float(CollisionWorld.from_map(sta_map).radius_m)
+        self._router = RoutesRouter(sta_map)
+        # build the lazy indexes now (cell locator, route graphs: ~0.1–0.3 s on a
         # 10,000-cell map) so the first threat does not pay for them
         for la in range(sta_map.n_layers):
-            self._router.graph(la)
+            self._router._route_graph(la)
             sta_map.locate(np.zeros((1, 2)), la)
         self._params = params if params is not None else DdrrtParams()
         self._r_safe_m = r_safe_m
@@ -97,6 +168,7 @@ class DdrrtPort:
         self._layer = layer
         self._seed = seed
         self.last_result: Any = None
+        self.last_start = ""
         self.attempts = 0
 
     def plan(self, request: sv.PlanRequest, stop: Any,
@@ -135,18 +207,15 @@ class DdrrtPort:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
                                       reason="no cell route to the rejoin waypoint")
         world = self._world_factory()
-        # the world inflates each box by its radius; size it so the clearance is kept
-        half = max(OBSTACLE_BOX_HALF_M, self._clearance_m - world.radius_m)
-        for k, (ox, oy, oz) in enumerate(obstacles):
-            world.add_box(ox - half, oy - half, ox + half, oy + half,
-                          oz - OBSTACLE_BOX_HEIGHT_M, oz + OBSTACLE_BOX_HEIGHT_M, id=f"c{k}")
+        add_sensed(world, obstacles, request.prisms, self._clearance_m)
+        sx, sy, salt, scourse, self.last_start = start_state(request, world)
         world.set_intruders([Intruder(tuple(p), tuple(v), 0.0, self._r_safe_m, id=f"i{k}")
                              for k, (p, v) in enumerate(request.intruders)])
         # PDR follows the mission's own waypoints up to the rejoin one (they were planned on
         # this map; an obstructed one is dropped by the DDRRT's corruption rule); the cell
         # route bounds SDR
         problem = PlanProblem(
-            start=AircraftState(x, y, alt, request.course_rad, 0.0),
+            start=AircraftState(sx, sy, salt, scourse, 0.0),
             goal_xy=(float(goal[0]), float(goal[1])), waypoints=route[:j + 1, :2],
             route_cells=routes[0], layer=layer)
         # the DDRRT is randomised: when an attempt ends without a path and budget remains,
@@ -192,11 +261,33 @@ class DdrrtPort:
         kind = (sv.DecisionKind.LAYER_CHANGE if EventKind.LAYER_CHANGE in kinds else
                 sv.DecisionKind.REROUTE if EventKind.REROUTE in kinds else
                 sv.DecisionKind.CONTINUATION)
+        rest_alt, note = None, ""
+        if kind is sv.DecisionKind.LAYER_CHANGE and waypoints:
+            rest_alt, note = rest_altitude(waypoints[-1], route[j:], world)
         return sv.PlannerDecision(pid, kind, waypoints=waypoints, rejoin_index=j,
                                   replace_current=True,
                                   reason=f"DDRRT exact after {result.samples} samples, "
-                                  f"{len(waypoints)} waypoints, rejoin route[{j}]",
-                                  tree_edges=edges, samples=result.samples)
+                                  f"{len(waypoints)} waypoints, rejoin route[{j}]{note}",
+                                  tree_edges=edges, samples=result.samples,
+                                  rest_alt_amsl_m=rest_alt)
+
+
+def rest_altitude(last: sv.Waypoint, rest: np.ndarray, world: Any
+                  ) -> tuple[float | None, str]:
+    """After a layer change: the altitude to fly the rest of the route at. The new layer's
+    (the last detour waypoint's) when the route from there on is free at it in `world` —
+    the rejoined waypoints were planned in the old layer, and dropping back to it right
+    after the obstacle that forced the climb flies into that obstacle's unseen part —
+    else None (the route keeps its altitudes). With a note for the decision's reason."""
+    alt = float(last[2])
+    if len(rest) == 0 or np.allclose(rest[:, 2], alt, atol=1.0):
+        return None, ""
+    xyz = np.vstack([np.asarray(last, dtype=float), np.column_stack(
+        [rest[:, :2], np.full(len(rest), alt)])])
+    free = world.segments_free(xyz[:-1], xyz[1:])
+    if bool(np.all(free)):
+        return alt, f", rest of the route at {alt:.0f} m"
+    return None, f", rest of the route not free at {alt:.0f} m: kept"
 
 
 def intruders_clear(xyz: np.ndarray,

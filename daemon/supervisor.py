@@ -21,7 +21,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 from planning.protocols import StopCondition
 
@@ -83,6 +83,12 @@ class PlanRequest:
     obstacles: tuple[Waypoint, ...]
     intruders: tuple[tuple[Waypoint, tuple[float, float, float]], ...]  # (position, velocity)
     reason: str = ""
+    # the sensed obstacles merged into prisms (`daemon.obstacles.ObstaclePrism`); when given
+    # the planner uses them instead of one box per point of `obstacles`
+    prisms: tuple[Any, ...] = ()
+    # the loiter circle being flown (x_m, y_m, alt_amsl_m, radius_m; clockwise) during a
+    # fallback: the planner starts from a free point ahead on it, with its tangent heading
+    loiter: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -98,6 +104,9 @@ class PlannerDecision:
     reason: str = ""
     tree_edges: tuple[tuple[Waypoint, Waypoint], ...] = ()
     samples: int = 0
+    # a layer change: the mission's waypoints from the rejoin one on are flown at this
+    # altitude (AMSL, m) — the new layer — instead of dropping back into the old one
+    rest_alt_amsl_m: float | None = None
 
 
 class PlannerPort(Protocol):

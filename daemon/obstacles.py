@@ -1,0 +1,209 @@
+"""Sensed obstacle points → few obstacle prisms (issue 6 "Contacts"; the daemon's part of
+the source's detection sheet, seed VI-1 B1: what the PDR watch and the DDRRT get).
+
+A range sensor (OBSTACLE_DISTANCE_3D ray hits, ~45 points/s from the SITL's terrain rays)
+produces far more points than a planner can take as separate obstacles. `ObstacleField`
+turns the points remembered by the daemon into:
+
+1. **explained points dropped** (`explained_by_map`): a point inside a mapped obstacle's
+   inflated polygon of the aircraft's layer (not in a free cell: the map already keeps the
+   planner away from it) or below that layer's floor (terrain the map knows) adds nothing;
+2. **grid cells**: the remaining points snapped to a `cell_m` × `cell_m` × `cell_z_m` grid
+   (one key per occupied cell, with its point count);
+3. **prisms** (`ObstaclePrism`): occupied cells grown horizontally by `grow_m` (the
+   clearance minus the collision world's inflation, so with the world's inflation the
+   clearance is kept), unioned, and split into connected footprints; each footprint's z
+   range is its cells' z range padded by `pad_z_m`. Tens of prisms instead of thousands.
+
+The cell box of a point (`cell_boxes`) is the part of its prism the planner certainly
+avoids; the monitor uses it for the hysteresis test (contacts already planned around are
+judged against the prisms the planner planned around, not the stricter sphere).
+Pure and vectorised (numpy, shapely).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import shapely
+
+CELL_M = 50.0  # horizontal grid of the obstacle cells, m
+CELL_Z_M = 10.0  # vertical grid, m
+PAD_Z_M = 30.0  # a prism reaches this far above/below its cells (then + the inflation), m
+
+
+@dataclass(frozen=True)
+class ObstaclePrism:
+    """A sensed obstacle for the collision world: a raw footprint polygon (the world inflates
+    it by its radius) and a z range (AMSL, m), with the number of points it explains."""
+
+    footprint: Any  # shapely Polygon, local metres
+    z_lo_m: float
+    z_hi_m: float
+    n_points: int
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        b = self.footprint.bounds
+        return float(b[0]), float(b[1]), float(b[2]), float(b[3])
+
+
+def cell_keys(points: np.ndarray, cell_m: float = CELL_M,
+              cell_z_m: float = CELL_Z_M) -> np.ndarray:
+    """(N, 3) int64 grid keys (ix, iy, iz) of points (N, 3: x_m, y_m, alt_amsl_m)."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    return np.floor(p / np.array([cell_m, cell_m, cell_z_m])).astype(np.int64)
+
+
+def explained_by_map(points: np.ndarray, sta_map: Any, layer: int | None) -> np.ndarray:
+    """(N,) bool: the point is already in the map of `layer` — not in one of its free cells
+    (a mapped obstacle, inflated, or the wall band) or below the layer's floor. All False
+    without a map or layer."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    if sta_map is None or layer is None or len(p) == 0:
+        return np.zeros(len(p), dtype=bool)
+    floor = float(sta_map.layers[layer].z_lo_m)
+    below = p[:, 2] < floor
+    out = below.copy()
+    idx = np.flatnonzero(~below)
+    if idx.size:
+        out[idx] = ~np.asarray(sta_map.is_free(p[idx, :2], layer), dtype=bool)
+    return out
+
+
+def nearest_layer(sta_map: Any, alt_amsl_m: float) -> int | None:
+    """The layer holding `alt_amsl_m`, else the one whose bounds are nearest; None without
+    a map."""
+    if sta_map is None or not sta_map.layers:
+        return None
+    la = sta_map.layer_of_altitude(alt_amsl_m)
+    if la is not None:
+        return int(la)
+    gaps = [max(layer.z_lo_m - alt_amsl_m, alt_amsl_m - layer.z_hi_m, 0.0)
+            for layer in sta_map.layers]
+    return int(np.argmin(gaps))
+
+
+def prisms_from_cells(keys: np.ndarray, counts: np.ndarray, *, grow_m: float,
+                      cell_m: float = CELL_M, cell_z_m: float = CELL_Z_M,
+                      pad_z_m: float = PAD_Z_M) -> tuple[ObstaclePrism, ...]:
+    """Union the occupied cells (keys (K, 3), point counts (K,)) grown by `grow_m` into
+    connected footprints, one prism each (z range: its cells' ± `pad_z_m`)."""
+    keys = np.asarray(keys, dtype=np.int64).reshape(-1, 3)
+    if len(keys) == 0:
+        return ()
+    x0 = keys[:, 0] * cell_m - grow_m
+    y0 = keys[:, 1] * cell_m - grow_m
+    boxes = shapely.box(x0, y0, x0 + cell_m + 2 * grow_m, y0 + cell_m + 2 * grow_m)
+    union = shapely.union_all(boxes)
+    parts = shapely.get_parts(union)
+    centres = shapely.points((keys[:, 0] + 0.5) * cell_m, (keys[:, 1] + 0.5) * cell_m)
+    tree = shapely.STRtree(parts)
+    owner_idx = tree.query(centres, predicate="within")  # (2, M): centre index, part index
+    owner = np.full(len(keys), -1, dtype=np.int64)
+    owner[owner_idx[0]] = owner_idx[1]
+    out = []
+    for k, part in enumerate(parts):
+        mine = owner == k
+        if not mine.any():
+            continue
+        z_lo = float(keys[mine, 2].min()) * cell_z_m - pad_z_m
+        z_hi = float(keys[mine, 2].max() + 1) * cell_z_m + pad_z_m
+        out.append(ObstaclePrism(part, z_lo, z_hi, int(np.asarray(counts)[mine].sum())))
+    return tuple(out)
+
+
+def cell_boxes(points: np.ndarray, *, grow_m: float, cell_m: float = CELL_M,
+               cell_z_m: float = CELL_Z_M, pad_z_m: float = PAD_Z_M) -> np.ndarray:
+    """(N, 6) axis-aligned boxes (xmin, ymin, zmin, xmax, ymax, zmax) of each point's grid
+    cell grown by `grow_m` horizontally and `pad_z_m` vertically: inside its prism."""
+    k = cell_keys(points, cell_m, cell_z_m).astype(float)
+    lo = np.column_stack([k[:, 0] * cell_m - grow_m, k[:, 1] * cell_m - grow_m,
+                          k[:, 2] * cell_z_m - pad_z_m])
+    hi = np.column_stack([(k[:, 0] + 1) * cell_m + grow_m, (k[:, 1] + 1) * cell_m + grow_m,
+                          (k[:, 2] + 1) * cell_z_m + pad_z_m])
+    return np.hstack([lo, hi])
+
+
+def segments_hit_boxes(a: np.ndarray, b: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(B,) bool: box k (B, 6: lo xyz, hi xyz) is touched by any segment a[i]→b[i] (S, 3)
+    (slab test, vectorised over boxes × segments)."""
+    boxes = np.asarray(boxes, dtype=float).reshape(-1, 6)
+    a = np.asarray(a, dtype=float).reshape(-1, 3)
+    b = np.asarray(b, dtype=float).reshape(-1, 3)
+    if len(boxes) == 0 or len(a) == 0:
+        return np.zeros(len(boxes), dtype=bool)
+    d = (b - a)[None, :, :]  # (1, S, 3)
+    lo = boxes[:, None, :3] - a[None, :, :]  # (B, S, 3)
+    hi = boxes[:, None, 3:] - a[None, :, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = lo / d
+        t2 = hi / d
+    tmin = np.minimum(t1, t2)
+    tmax = np.maximum(t1, t2)
+    parallel = np.abs(d) < 1e-12
+    inside = (lo <= 0) & (hi >= 0)
+    tmin = np.where(parallel, np.where(inside, -np.inf, np.inf), tmin)
+    tmax = np.where(parallel, np.where(inside, np.inf, -np.inf), tmax)
+    enter = np.maximum(tmin.max(axis=2), 0.0)
+    leave = np.minimum(tmax.min(axis=2), 1.0)
+    return (enter <= leave).any(axis=1)
+
+
+@dataclass(frozen=True)
+class FieldSummary:
+    """What `ObstacleField.build` made of the points (for logs and benchmarks)."""
+
+    points_in: int
+    points_explained: int
+    cells: int
+    prisms: int
+
+
+@dataclass(frozen=True)
+class ObstacleField:
+    """The sensed obstacles of one instant: the kept points, their grid cells and prisms."""
+
+    points: np.ndarray  # (N, 3) points not explained by the map
+    keys: np.ndarray  # (K, 3) occupied cells
+    prisms: tuple[ObstaclePrism, ...]
+    summary: FieldSummary
+
+    @classmethod
+    def build(cls, points: np.ndarray, *, sta_map: Any = None, layer: int | None = None,
+              grow_m: float, cell_m: float = CELL_M, cell_z_m: float = CELL_Z_M,
+              pad_z_m: float = PAD_Z_M) -> ObstacleField:
+        p = np.asarray(points, dtype=float).reshape(-1, 3)
+        drop = explained_by_map(p, sta_map, layer)
+        kept = p[~drop]
+        if len(kept):
+            keys, counts = np.unique(cell_keys(kept, cell_m, cell_z_m), axis=0,
+                                     return_counts=True)
+        else:
+            keys, counts = np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        prisms = prisms_from_cells(keys, counts, grow_m=grow_m, cell_m=cell_m,
+                                   cell_z_m=cell_z_m, pad_z_m=pad_z_m)
+        return cls(kept, keys, prisms,
+                   FieldSummary(len(p), int(drop.sum()), len(keys), len(prisms)))
+
+    def key_set(self) -> frozenset[tuple[int, int, int]]:
+        return frozenset(map(tuple, self.keys.tolist()))
+
+
+def accounted_mask(points: np.ndarray, accounted: Iterable[tuple[int, int, int]],
+                   cell_m: float = CELL_M, cell_z_m: float = CELL_Z_M) -> np.ndarray:
+    """(N,) bool: the point's grid cell is one a verified revision was planned around."""
+    acc = set(accounted)
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    if not acc or len(p) == 0:
+        return np.zeros(len(p), dtype=bool)
+    return np.array([tuple(k) in acc for k in cell_keys(p, cell_m, cell_z_m).tolist()],
+                    dtype=bool)
+
+
+__all__ = ["CELL_M", "CELL_Z_M", "PAD_Z_M", "FieldSummary", "ObstacleField", "ObstaclePrism",
+           "accounted_mask", "cell_boxes", "cell_keys", "explained_by_map", "nearest_layer",
+           "prisms_from_cells", "segments_hit_boxes"]

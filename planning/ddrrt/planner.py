@@ -162,8 +162,12 @@ class DdrrtParams:
     # cell), a new SDR node with a free straight line to the active waypoint roots a new tree
     # and hands back to PDR at 100 % (one motion query per new node).
     sdr_sight_breach: bool = True
+    sdr_sight_breach_any: bool = False  # … in every window (measured: more checks)
     # Path shortening after success (ours, `shorten`): greedy Dubins shortcuts between the
     # branch's nodes, at most `shorten_max_checks` motion queries (counted in `checks`).
+    # Compound goal extension (ours): at 100 % bias a free fixed-wing goal-directed
+    # extension asks its turn and its straight leg in one motion query instead of two.
+    compound_goal_extension: bool = False
     shorten: bool = True
     shorten_max_checks: int = 32
     shorten_max_failures: int | None = 6  # stop after this many blocked tries in a row
@@ -371,17 +375,67 @@ class DDRRT:
         if ext.length_m <= 0:
             return node, ext, False
         ok, k = self._query_extension(run, node, ext)
-        if not ok and k > 0 and self.params.keep_free_prefix:
-            # Stop 2R short of the blocked chord: a fixed-wing node nose-on to an obstacle
-            # closer than its turning diameter is a dead end (it cannot turn away).
-            n = self.steer.chord_count(ext.length_m, ext.curvature_per_m)
-            chord = ext.length_m / n
-            back = math.ceil(2.0 * (self.params.turn_radius_m or 0.0) / chord) if chord else 0
-            if k - back > 0:
-                prefix = self.steer.truncated(float(p[X]), float(p[Y]), float(p[PSI]), ext,
-                                              k - back)
-                self._add(run, node, prefix)
+        if not ok:
+            self._keep_prefix(run, node, ext, k)
         return node, ext, ok
+
+    def _keep_prefix(self, run: _Run, node: int, ext: Extension, k: int) -> None:
+        """A blocked edge whose first `k` chords are free leaves a node at the end of that
+        free prefix (`keep_free_prefix`), 2R short of the blocked chord: a fixed-wing node
+        nose-on to an obstacle closer than its turning diameter is a dead end."""
+        if k <= 0 or not self.params.keep_free_prefix:
+            return
+        p = run.forest.pose[node]
+        n = self.steer.chord_count(ext.length_m, ext.curvature_per_m)
+        chord = ext.length_m / n
+        back = math.ceil(2.0 * (self.params.turn_radius_m or 0.0) / chord) if chord else 0
+        if k - back > 0:
+            prefix = self.steer.truncated(float(p[X]), float(p[Y]), float(p[PSI]), ext,
+                                          k - back)
+            self._add(run, node, prefix)
+
+    def _try_extend_compound(self, run: _Run, node: int, target: np.ndarray
+                             ) -> tuple[int, Extension, bool, tuple[int, ...]] | None:
+        """Ours (fewer checks): a goal-directed free fixed-wing extension is the start of the
+        Dubins "turn, then straight" path to the waypoint (`steering`), which took two
+        extensions — and two motion queries. Here both legs are asked in ONE motion query;
+        the world's first blocked chord says which leg is blocked: all free adds both nodes
+        (one query saved), a free turn adds the turn only, a blocked turn is the blocked
+        extension it was. Returns (node the edge leaves from, the edge, free, the new
+        nodes) or None when the extension is a single edge anyway."""
+        if self.steer.step_m is not None or not self.steer.fixed_wing:
+            return None
+        p = run.forest.pose[node]
+        px, py, ph = float(p[X]), float(p[Y]), float(p[PSI])
+        tx, ty = float(target[0]), float(target[1])
+        ext1 = self.steer.extend(px, py, ph, tx, ty)
+        if ext1.length_m <= 0 or ext1.reached:
+            return None
+        ext2 = self.steer.extend(ext1.end_x_m, ext1.end_y_m, ext1.end_heading_rad, tx, ty)
+        if ext2.length_m <= 0 or not ext2.reached:
+            return None
+        pts1 = self.steer.chords(px, py, ph, ext1)
+        pts2 = self.steer.chords(ext1.end_x_m, ext1.end_y_m, ext1.end_heading_rad, ext2)
+        n1 = pts1.shape[0] - 1
+        poly = np.vstack([pts1[:, :2], pts2[1:, :2]])
+        ts = None
+        if run.queries.time_indexed:
+            s = np.concatenate([np.linspace(0.0, ext1.length_m, n1 + 1),
+                                ext1.length_m + np.linspace(0.0, ext2.length_m,
+                                                            pts2.shape[0])[1:]])
+            ts = float(p[T]) + s / self.params.airspeed_mps
+        k = run.queries.motion_prefix(poly, ts)
+        if k < n1:
+            self._keep_prefix(run, node, ext1, k)
+            return node, ext1, False, ()
+        a = self._add(run, node, ext1)
+        if k == poly.shape[0] - 1:
+            return a, ext2, True, (a, self._add(run, a, ext2))
+        # The turn is free, the straight leg is not: keep the turn as the free extension it
+        # is and let the next goal seed ask the straight leg from it again, as before — the
+        # tree grows exactly as with two extensions (a dead end nose-on to the terrain was
+        # the result of keeping the blocked leg's prefix here: canyon success 1.0 → 0.7).
+        return node, ext1, True, (a,)
 
     def _add(self, run: _Run, node: int, ext: Extension, new_tree: bool = False) -> int:
         p = run.forest.pose[node]
@@ -653,13 +707,14 @@ class DDRRT:
                 new_node = self._add(run, node, ext)
             else:
                 self._mark_collision(run, node, ext, None)
-        if (not rooted and new_node is not None and sched.next_cell is None
-                and self.params.sdr_sight_breach and self._sight_breach(run, new_node)):
+        if (not rooted and new_node is not None and self.params.sdr_sight_breach
+                and (sched.next_cell is None or self.params.sdr_sight_breach_any)
+                and self._sight_breach(run, new_node)):
             # the new node (the forest's last) roots a new tree: Appendix A's hand-over to a
             # tree that has passed the threat, for a window with no next cell (ours)
             run.forest.promote_last_to_root()
             run.active_tree = int(run.forest.tree[new_node])
-            run.schedule = replace(sched, used=sched.used + 1,
+            run.schedule = replace(sched, used=sched.used + 1, i_seq=sched.i_seq_max,
                                    trees_rooted=sched.trees_rooted + 1)
             return new_node
         run.schedule = sched.after_iteration(rooted)
@@ -842,6 +897,7 @@ class DDRRT:
                   ) -> int | None:
         """One PDR seed; returns the goal node when the goal is reached."""
         goal_directed = run.bias.goal_directed(float(self.rng.random()))
+        both: tuple[int, Extension, bool, tuple[int, ...]] | None = None
         target = run.seq.target if goal_directed else self._random_seed(run, problem)
         if goal_directed:
             node = run.forest.nearest(float(target[0]), float(target[1]), run.active_tree,
@@ -857,7 +913,19 @@ class DDRRT:
                     self._enter_sdr(run)
                 return None
             run.goal_extended.add(key)
-        node, ext, ok = self._try_extend(run, target, run.active_tree)
+            both = (self._try_extend_compound(run, node, target)
+                    if self.params.compound_goal_extension
+                    and run.bias.pct >= run.bias.rule.max_pct else None)
+            if both is not None:
+                node, ext, ok, added = both
+                if ok:
+                    run.bias = run.bias.on_free()
+                    for new in added:
+                        if self._after_new_node(run, new, problem):
+                            return new
+                    return None
+        if not goal_directed or both is None:
+            node, ext, ok = self._try_extend(run, target, run.active_tree)
         if ok:
             new = self._add(run, node, ext)
             run.bias = run.bias.on_free()

@@ -16,7 +16,7 @@ from planning.ddrrt.queries import LayerQueries
 from planning.ddrrt.routing import RoutesRouter
 from planning.ddrrt.shorten import shorten
 from planning.ddrrt.steering import arc_point
-from planning.ddrrt.tree import Continuation
+from planning.ddrrt.tree import Continuation, Forest
 from planning.protocols import PlanStatus
 
 
@@ -162,3 +162,31 @@ def test_planner_shortens_the_academic_continuation(waypoint: ex.Case) -> None:
         assert waypoint.truth_clearance_m(dense[:, :2]) >= waypoint.radius_m - 1.0
         assert ex.curvature_ok(dense[:, :2], waypoint.turn_radius_m)
         assert np.linalg.norm(dense[-1, :2] - np.asarray(waypoint.goal_xy)) <= 60.0 + 1e-6
+
+
+# ---------------------------------------------------------------------- fewer checks
+def test_compound_goal_extension_asks_turn_and_straight_in_one_query() -> None:
+    """On the open easy4 world every goal-directed extension is free: the compound one
+    saves a motion query per waypoint and finds the same kind of path."""
+    case = ex.easy_case()
+    plain = _solve(case, 0, compound_goal_extension=False, shorten=False)
+    both = _solve(case, 0, compound_goal_extension=True, shorten=False)
+    assert plain.status is PlanStatus.EXACT and both.status is PlanStatus.EXACT
+    assert both.checks < plain.checks
+    assert both.path is not None
+    dense = both.path.sample(5.0)
+    assert case.truth_clearance_m(dense[:, :2]) >= case.radius_m - 1.0
+    assert ex.curvature_ok(dense[:, :2], case.turn_radius_m)
+
+
+def test_promote_last_to_root_keeps_the_branch() -> None:
+    f = Forest(8)
+    f.add((0.0, 0.0, 0.0, 0.0, 0.0), -1, 0.0, 0.0)
+    f.add((10.0, 0.0, 0.0, 0.0, 1.0), 0, 0.0, 10.0)
+    f.add((20.0, 0.0, 0.0, 0.0, 2.0), 1, 0.0, 10.0)
+    f.promote_last_to_root()
+    assert f.n_trees == 2 and f.tree_roots == [0, 2] and int(f.tree[2]) == 1
+    assert list(f.branch(2)) == [0, 1, 2]
+    assert f.nearest(0.0, 0.0, 1, 0.0) == 2  # only the new tree is searched
+    f.promote_last_to_root()  # already a root: no change
+    assert f.n_trees == 2

@@ -168,6 +168,9 @@ class DdrrtParams:
     # Compound goal extension (ours): at 100 % bias a free fixed-wing goal-directed
     # extension asks its turn and its straight leg in one motion query instead of two.
     compound_goal_extension: bool = False
+    # Arc cache (ours): re-use the answer for edges that are prefixes of an arc already
+    # asked from the same node (`_query_extension`).
+    arc_cache: bool = True
     shorten: bool = True
     shorten_max_checks: int = 32
     shorten_max_failures: int | None = 6  # stop after this many blocked tries in a row
@@ -289,6 +292,8 @@ class _Run:
     sdr_retries: int = 0
     goal_extended: set[tuple[int, int, int]] = field(default_factory=set)
     lateral: tuple[int, ...] = ()  # cells added beside the SDR window (ours)
+    arc_cache: dict[tuple[int, int], tuple[float, float, float]] = field(default_factory=dict)
+    arc_cache_hits: int = 0  # extensions answered by the arc cache (no query spent)
     planned_length_m: float = 0.0  # start → the problem's waypoints → goal polyline
     sdr_box: tuple[float, float, float, float, float, float] | None = None
     # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
@@ -327,16 +332,57 @@ class DDRRT:
         assert self.sta_map is not None
         return self.sta_map.cell_geom[list(cells)]
 
+    def _arc_key(self, node: int, ext: Extension) -> tuple[int, int] | None:
+        """Cache key of a max-rate turn (or a straight along the heading) leaving `node`:
+        every such edge from the node is a prefix of the same arc (fixed-wing only)."""
+        if not self.params.arc_cache or not self.steer.fixed_wing:
+            return None
+        kmax = self.steer.max_curvature_per_m
+        k = ext.curvature_per_m
+        if abs(abs(k) - kmax) <= 1e-12 * kmax:
+            return node, 1 if k > 0 else -1
+        if k == 0.0:
+            return node, 0
+        return None
+
     def _query_extension(self, run: _Run, node: int, ext: Extension) -> tuple[bool, int]:
-        """(all free, free chords from the start)."""
+        """(all free, free chords from the start).
+
+        Arc cache (ours): the edges that leave a node turning at the maximum rate one way
+        (or straight along its heading) are prefixes of one arc, so a query on one answers
+        for the others: an edge no longer than a verified free one is free, an edge that
+        covers a chord found blocked is blocked (its free chords: those before that chord)
+        — no query is spent. Same node ⇒ same times along the arc, so this holds for
+        time-indexed queries too; the chords differ only within the chord tolerance."""
         p = run.forest.pose[node]
+        n = self.steer.chord_count(ext.length_m, ext.curvature_per_m)
+        key = self._arc_key(node, ext)
+        if key is not None and key in run.arc_cache:
+            free_m, blk_lo, blk_hi = run.arc_cache[key]
+            if ext.length_m <= free_m + 1e-9:
+                run.arc_cache_hits += 1
+                return True, n
+            if ext.length_m >= blk_hi - 1e-9:
+                run.arc_cache_hits += 1
+                return False, min(n, int(blk_lo / (ext.length_m / n) + 1e-9))
         pts = self.steer.chords(float(p[X]), float(p[Y]), float(p[PSI]), ext)
         ts = None
         if run.queries.time_indexed:
             s = np.linspace(0.0, ext.length_m, pts.shape[0])
             ts = float(p[T]) + s / self.params.airspeed_mps
         k = run.queries.motion_prefix(pts[:, :2], ts)
-        return k == pts.shape[0] - 1, k
+        ok = k == pts.shape[0] - 1
+        if key is not None:
+            free_m, blk_lo, blk_hi = run.arc_cache.get(key, (0.0, math.inf, math.inf))
+            chord = ext.length_m / (pts.shape[0] - 1)
+            if ok:
+                free_m = max(free_m, ext.length_m)
+            else:
+                free_m = max(free_m, k * chord)
+                if (k + 1) * chord < blk_hi:
+                    blk_lo, blk_hi = k * chord, (k + 1) * chord
+            run.arc_cache[key] = (free_m, blk_lo, blk_hi)
+        return ok, k
 
     def _viable_root(self, run: _Run, node: int, ext: Extension) -> bool:
         """Fixed-wing (ours): a new tree's root must leave the aircraft a way out — one of its

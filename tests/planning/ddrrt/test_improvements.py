@@ -190,3 +190,14 @@ def test_promote_last_to_root_keeps_the_branch() -> None:
     assert f.nearest(0.0, 0.0, 1, 0.0) == 2  # only the new tree is searched
     f.promote_last_to_root()  # already a root: no change
     assert f.n_trees == 2
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_arc_cache_grows_the_same_tree_with_fewer_queries(waypoint: ex.Case, seed: int
+                                                          ) -> None:
+    off = _solve(waypoint, seed, arc_cache=False)
+    on = _solve(waypoint, seed)
+    assert on.status is off.status is PlanStatus.EXACT
+    assert on.samples == off.samples and on.nodes == off.nodes
+    np.testing.assert_allclose(on.forest_xy, off.forest_xy)
+    assert on.checks < off.checks

@@ -443,12 +443,21 @@ def bench_planners(cases: Sequence[Case], planners: Sequence[str], runs: int, cl
         for name in planners:
             results = []
             decisions = []
+            unshortened = []
             for k in range(runs):
                 run, res = run_planner(case, name, seed + k, clock, Deadline(clock, deadline_s))
-                results.append((run, judge(case, run)))
+                check = judge(case, run)
+                results.append((run, check))
                 if res is not None and res.decision_s is not None:
                     decisions.append(res.decision_s)
+                if res is not None and check.success:
+                    unshortened.append(res.length_unshortened_m
+                                       if res.length_unshortened_m is not None else run.length_m)
             rec = summarise(case.name, name, results, decisions)
+            rec["straight_m"] = math.dist((case.start.x_m, case.start.y_m), case.goal_xy)
+            if unshortened:
+                # the DDRRT's branch before path shortening (successful runs)
+                rec["length_unshortened_p50"] = _pct(unshortened, 50)
             out.append(rec)
             if progress is not None:
                 progress(f"{case.name:14s} {name:16s} success {rec['success_rate']:.2f} "

@@ -173,7 +173,7 @@ class DdrrtParams:
     arc_cache: bool = True
     shorten: bool = True
     shorten_max_checks: int = 32
-    shorten_max_failures: int | None = 6  # stop after this many blocked tries in a row
+    shorten_max_failures: int | None = 4  # stop after this many blocked tries in a row
     # … only when the branch is longer than (1 + this) × the planned polyline (start, the
     # problem's waypoints, goal); None: always
     shorten_min_excess: float | None = 0.0

@@ -137,7 +137,7 @@ def _bench(args: argparse.Namespace) -> int:
         cases = [ex.academic_case("waypoint")]
         if dem is not None:
             cases += [ex.canyon_case(dem), ex.plateau_case(dem)]
-        cases += [ex.wall_case(), ex.easy_case()]
+        cases += [ex.wall_case(), ex.easy_case(), ex.jacksboro_case()]
         planners = list(ex.PLANNERS)
         runs = args.runs or 10
         deadline = 10.0

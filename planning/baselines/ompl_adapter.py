@@ -227,7 +227,7 @@ class OmplPlanner:
         return PlannerRun(
             planner=self.name, status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE,
             path_xy=path_xy, length_m=length, samples=int(q.motion_checks), nodes=nv,
-            checks=q.checks, forest_xy=fxy, forest_parent=np.full(nv, -1, dtype=np.int64))
+            checks=q.checks, forest_xy=fxy, forest_parent=_forest_parents(data, nv))
 
     # ------------------------------------------------------------------ Syclop
     def _solve_syclop(self, problem: PlanProblem, stop: StopCondition) -> PlannerRun:
@@ -398,7 +398,7 @@ class OmplPlanner:
         return PlannerRun(
             planner=self.name, status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE,
             path_xy=path_xy, length_m=length, samples=int(samples[0]), nodes=nv,
-            checks=q.checks, forest_xy=fxy, forest_parent=np.full(nv, -1, dtype=np.int64),
+            checks=q.checks, forest_xy=fxy, forest_parent=_forest_parents(data, nv),
             detail=f"SyclopRRT, {grid_note}")
 
     @staticmethod
@@ -415,6 +415,16 @@ class OmplPlanner:
             arc = dubins_car_arc(a.getX(), a.getY(), a.getYaw(), u, airspeed_mps, d, 5.0)
             pieces.append(arc[1:])
         return np.concatenate(pieces)
+
+
+def _forest_parents(data: object, nv: int) -> np.ndarray:
+    """(nv,) parent vertex of each PlannerData vertex (−1 at roots) from its outgoing
+    edges (OMPL's tree planners add one edge parent → child per motion)."""
+    parent = np.full(nv, -1, dtype=np.int64)
+    for v in range(nv):
+        for child in data.getEdges(v):  # type: ignore[attr-defined]
+            parent[int(child)] = v
+    return parent
 
 
 def dubins_car_step(x_m: float, y_m: float, heading_rad: float, turn_rate_rps: float,

@@ -165,3 +165,20 @@ def test_syclop_solves_the_easy_world_on_a_real_grid() -> None:
     check = ex.judge(case, run)
     assert check.success and check.flyable and check.safe
     assert run.samples <= case.total_samples and run.nodes <= run.samples + 1
+
+
+@pytest.mark.parametrize("kind", ["ompl_rrt", "ompl_syclop"])
+def test_the_forest_is_a_tree_rooted_at_the_start(kind: str) -> None:
+    case = ex.easy_case()
+    run, _ = ex.run_planner(case, kind, 2, lambda: 0.0)
+    parent = run.forest_parent
+    assert parent.shape == (run.nodes,)
+    roots = np.flatnonzero(parent < 0)
+    assert roots.size == 1
+    assert np.allclose(run.forest_xy[roots[0]], (case.start.x_m, case.start.y_m))
+    # every vertex reaches the root by following parents (no cycle)
+    for v in range(run.nodes):
+        k, hops = v, 0
+        while parent[k] >= 0 and hops <= run.nodes:
+            k, hops = int(parent[k]), hops + 1
+        assert k == roots[0]

@@ -61,7 +61,9 @@ MODE_LOITER = 12
 MAV_CMD_DO_REPOSITION = 192
 OBSTACLE_MEMORY_S = 30.0
 THREAT_CLEAR_S = 3.0
-THREAT_WATCH_PERIOD_S = 0.05  # the contact monitor runs at 20 Hz
+THREAT_WATCH_PERIOD_S = 0.05  # the contact monitor runs at 20 Hz ...
+THREAT_WATCH_MIN_S = 0.01  # ... and at once (≤ 100 Hz) when a new contact arrives
+FIELD_REBUILD_S = 0.1  # a stream of contacts rebuilds the prisms at most this often
 MISSION_FRESH_S = 10.0
 TRACK_PERIOD_S = 1.0  # the flown track kept for the fallback's centres: one point a second
 TRACK_POINTS = 180
@@ -224,6 +226,8 @@ class Daemon:
         self.link: MavlinkLink | None = None  # set while running
         self.bus: Any = None
         self._next_watch_s = float("-inf")
+        self._last_watch_s = float("-inf")
+        self._field_built_s = float("-inf")
         self._next_publish_s = float("-inf")
         self.track: deque[tuple[float, float, float]] = deque(maxlen=TRACK_POINTS)
         self._next_track_s = float("-inf")
@@ -337,6 +341,7 @@ class Daemon:
             pose = self._pose()
             if pose is not None:
                 self.obstacles.extend(obstacle_points(msg, pose, now))
+                self._contact_arrived(now)
         elif kind in ("ADSB_VEHICLE", "GLOBAL_POSITION_INT") and self.tracker is not None:
             self.tracker.own_sysid = self.telemetry.autopilot_sysid
             self.tracker.handle(msg, now)
@@ -383,6 +388,7 @@ class Daemon:
                 self.track.append((pose.x_m, pose.y_m, pose.alt_amsl_m))
         if now >= self._next_watch_s:
             self._next_watch_s = now + THREAT_WATCH_PERIOD_S
+            self._last_watch_s = now
             self._watch_threats(now)
         while not self._events.empty():
             ev = self._events.get_nowait()
@@ -393,10 +399,15 @@ class Daemon:
         self._step(sv.Tick(now))
         self._publish(now)
 
+    def _contact_arrived(self, now: float) -> None:
+        """A new contact: watch the legs ahead in this loop, not at the next 20 Hz tick."""
+        self._next_watch_s = min(self._next_watch_s, self._last_watch_s + THREAT_WATCH_MIN_S)
+
     def _on_zenoh_contact(self, c: Any, now: float) -> None:
         if c.kind == "obstacle":
             self.obstacles.append(ObstaclePoint(c.x_m, c.y_m, c.alt_amsl_m, 65535, now,
                                                 ContactSource.ZENOH))
+            self._contact_arrived(now)
         elif self.tracker is not None:
             self.tracker.update(f"zenoh:{c.key}", np.array([c.x_m, c.y_m, c.alt_amsl_m,
                                                             c.vx_mps, c.vy_mps, c.vz_mps]), now)
@@ -490,10 +501,12 @@ class Daemon:
         collision world's inflation (so with the inflation the clearance is kept)."""
         return max(5.0, self.cfg.supervisor.obstacle_clearance_m - self.margin_m)
 
-    def obstacle_field(self, now: float, pose: Pose | None = None) -> ObstacleField:
+    def obstacle_field(self, now: float, pose: Pose | None = None, *,
+                       fresh: bool = False) -> ObstacleField:
         """The remembered obstacle points (expired ones dropped) without those the map
         explains, merged into prisms (`daemon.obstacles`); rebuilt only when the points or
-        the aircraft's layer changed."""
+        the aircraft's layer changed, and for the monitor at most every FIELD_REBUILD_S
+        while contacts stream in (`fresh`: whenever they changed — plans, fallbacks)."""
         while self.obstacles and now - self.obstacles[0].received_s > OBSTACLE_MEMORY_S:
             self.obstacles.popleft()
         pose = pose or self._pose()
@@ -501,7 +514,12 @@ class Daemon:
         obs = self.obstacles
         key = (len(obs), obs[0].received_s if obs else None, obs[-1].received_s if obs
                else None, id(obs[-1]) if obs else None, layer)
-        if self._field is None or key != self._field_key:
+        stale = self._field is None or key != self._field_key
+        if stale and not fresh and self._field is not None and len(self._field.points) and \
+                now - self._field_built_s < FIELD_REBUILD_S and key[-1] == self._field_key[-1]:
+            stale = False  # a stream of contacts: rebuild at most every FIELD_REBUILD_S
+        if stale:
+            self._field_built_s = now
             pts = np.array([[o.x_m, o.y_m, o.alt_amsl_m] for o in obs]).reshape(-1, 3)
             self._field = ObstacleField.build(pts, sta_map=self._map, layer=layer,
                                               grow_m=self.grow_m)
@@ -555,7 +573,7 @@ class Daemon:
             return None
         now = self._clock()
         tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
-        field = self.obstacle_field(now, pose)
+        field = self.obstacle_field(now, pose, fresh=True)
         self._plan_keys = {plan_id: field.key_set()}
         loiter = self.loiter.circle if self.loiter is not None else None
         return sv.PlanRequest(
@@ -616,7 +634,7 @@ class Daemon:
         if pose is None:
             return None
         now = self._clock()
-        field = self.obstacle_field(now, pose)
+        field = self.obstacle_field(now, pose, fresh=True)
         tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
         world = None
         cells = None

@@ -349,17 +349,20 @@ def _one_detection(sta_map: Any, mode: str, settle_s: float) -> tuple[str, float
     import zenoh
 
     from daemon.app import Daemon
-    from daemon.config import DaemonConfig, LogsConfig, MavlinkConfig, ZenohConfig
-    from daemon.planner_adapter import DdrrtPort
+    from daemon.config import AircraftConfig, DaemonConfig, LogsConfig, MavlinkConfig, ZenohConfig
+    from daemon.planner_adapter import planner_for
 
     with tempfile.TemporaryDirectory() as tmp, SitlProcess(duration_s=60) as sitl:
         tmp = os.environ.get("STRATA_BENCH_LOG_DIR", tmp)  # keep the logs if asked
         zport = free_udp_port()
         cfg = replace(DaemonConfig(), vehicle="bench", mavlink=MavlinkConfig(
             connect=sitl.connect), logs=LogsConfig(dir=tmp),
-            zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{zport}",)))
-        d = Daemon(cfg, planner=DdrrtPort(sta_map, r_safe_m=cfg.supervisor.r_safe_m),
-                   sta_map=sta_map)
+            zenoh=ZenohConfig(listen=(f"tcp/127.0.0.1:{zport}",)),
+            aircraft=AircraftConfig(airspeed_mps=25.0))  # the bench SITL's cruise airspeed
+        # the planner `strata daemon` runs (DdrrtParams from [aircraft]); STRATA_BENCH_STOCK=1:
+        # the DDRRT's default parameters (the measurements before S2)
+        d = Daemon(cfg, planner=planner_for(sta_map, cfg, stock=os.environ.get(
+            "STRATA_BENCH_STOCK") == "1"), sta_map=sta_map)
         done = threading.Event()
         outcome: list[str] = []
 
@@ -398,6 +401,65 @@ def _one_detection(sta_map: Any, mode: str, settle_s: float) -> tuple[str, float
             z.close()
             stop.set()
             th.join(5.0)
+
+
+def terrain_contacts_planning(repeats: int = 8, terrain_rate_hz: float = 45.0,
+                              memory_s: float = 30.0, seed: int = 0) -> dict[str, Any]:
+    """Planner decision time with the SITL's terrain ray hits on vs off (issue 6 S2 fix 3).
+
+    On the 7-cell bench map (layer 550–750 m), the aircraft at (0, 0, 650 m) flying north on
+    a route up the corridor; a 20 m mast sensed on the route 1.2 km ahead (120 points) and,
+    with terrain on, `terrain_rate_hz` × `memory_s` terrain hits below the layer floor
+    within 1.5 km (what the daemon remembers). Times `DdrrtPort.plan` (the daemon's
+    planner, `planner_for` parameters, 2 s budget) for: the contacts as one box per point
+    (before), and as `daemon.obstacles` prisms after dropping the points the map explains
+    (now), each with terrain off and on. Medians of `repeats` seeds, milliseconds."""
+    import numpy as np
+
+    from daemon import supervisor as sv
+    from daemon.config import AircraftConfig, DaemonConfig
+    from daemon.obstacles import ObstacleField
+    from daemon.planner_adapter import planner_for
+
+    sta_map = bench_map(fine=False)
+    cfg = DaemonConfig(aircraft=AircraftConfig(airspeed_mps=25.0))
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0.0, 2.0 * math.pi, 120)
+    mast = np.column_stack([20.0 * np.cos(a), 1200.0 + 20.0 * np.sin(a),
+                            rng.uniform(560.0, 740.0, 120)])
+    n_terrain = int(terrain_rate_hz * memory_s)
+    terrain = np.column_stack([rng.uniform(-1500.0, 1500.0, n_terrain),
+                               rng.uniform(-1000.0, 1500.0, n_terrain),
+                               rng.uniform(420.0, 545.0, n_terrain)])
+    route = tuple((0.0, float(y), 650.0) for y in (600.0, 2400.0, 4200.0, 6000.0))
+    out: dict[str, Any] = {"repeats": repeats, "terrain_points": n_terrain,
+                           "mast_points": len(mast)}
+    for terrain_on in (False, True):
+        pts = np.vstack([mast, terrain]) if terrain_on else mast
+        field = ObstacleField.build(pts, sta_map=sta_map, layer=0,
+                                    grow_m=cfg.supervisor.obstacle_clearance_m - 50.0)
+        for label, prisms, obstacles in (("boxes", (), pts), ("prisms", field.prisms,
+                                                             field.points)):
+            times, kinds = [], {}
+            for k in range(repeats):
+                port = planner_for(sta_map, cfg)
+                port._seed = k
+                req = sv.PlanRequest(
+                    plan_id=k + 1, now_s=0.0, position=(0.0, 0.0, 650.0),
+                    velocity_mps=(0.0, 25.0, 0.0), course_rad=math.pi / 2, airspeed_mps=25.0,
+                    current_seq=1, route=route, obstacles=tuple(map(tuple, obstacles)),
+                    intruders=(), prisms=prisms)
+                t_end = time.monotonic() + 2.0
+                t0 = time.perf_counter()
+                d = port.plan(req, lambda t_end=t_end: time.monotonic() >= t_end,
+                              lambda _p: None)
+                times.append(time.perf_counter() - t0)
+                kinds[d.kind.value] = kinds.get(d.kind.value, 0) + 1
+            key = f"terrain_{'on' if terrain_on else 'off'}_{label}"
+            out[key] = {"median_ms": 1e3 * _percentile(times, 50),
+                        "max_ms": 1e3 * max(times), "decisions": kinds,
+                        "obstacles": len(prisms) if prisms else len(obstacles)}
+    return out
 
 
 def _rss_mb() -> float:
@@ -462,7 +524,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     s.add_argument("--items", type=int, default=30)
     s.add_argument("--position-hz", type=float, default=10.0)
     s.add_argument("--signing-key-hex", default="")
+    t = sub.add_parser("terrain", help="planner decision time, terrain contacts on vs off")
+    t.add_argument("--repeats", type=int, default=8)
     args = p.parse_args(argv)
+    if args.cmd == "terrain":
+        import json
+
+        print(json.dumps(terrain_contacts_planning(args.repeats), indent=1))
+        return 0
     return run_sitl(args.port, rate_hz=args.rate, duration_s=args.duration, items=args.items,
                     position_hz=args.position_hz, signing_key_hex=args.signing_key_hex)
 

@@ -94,11 +94,16 @@ def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
     with `speed_mps`, against the legs ahead flown at that speed (within `lookahead_s`);
     without, against the straight line at the current velocity (`Track.cpa`).
     `accounted_boxes` (B, 6: lo xyz, hi xyz): contacts already planned around, a threat only
-    where the legs ahead enter their box."""
+    where the legs ahead enter their box (boxes holding the aircraft itself are skipped)."""
     clearance = r_safe_m if obstacle_clearance_m is None else obstacle_clearance_m
     poly = legs_ahead(position, route, lookahead_m)
     if accounted_boxes is not None and len(accounted_boxes):
-        hit_box = segments_hit_boxes(poly[:-1], poly[1:], accounted_boxes)
+        boxes = np.asarray(accounted_boxes, dtype=float).reshape(-1, 6)
+        p0 = np.asarray(position, dtype=float)
+        # a box the aircraft is already in is one it is leaving on the planned legs (the
+        # planner started outside it); only boxes the legs run into count
+        inside = np.all((boxes[:, :3] <= p0) & (p0 <= boxes[:, 3:]), axis=1)
+        hit_box = segments_hit_boxes(poly[:-1], poly[1:], boxes[~inside])
         if hit_box.any():
             return f"{int(hit_box.sum())} planned-around obstacle cell(s) entered by the " \
                    f"legs ahead"

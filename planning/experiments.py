@@ -250,13 +250,14 @@ def _canyon_endpoints(m: StaMap, lo_m: float = 8000.0, hi_m: float = 12000.0
 
 
 def jacksboro_case(layer: int = 2, leg_m: float = 3000.0, mast_radius_m: float = 30.0,
-                   turn_radius_m: float = 250.0, step_s: float | None = 2.0) -> Case:
+                   turn_radius_m: float = 250.0, step_s: float | None = None) -> Case:
     """A route leg inside one long thin cell of the embedded Jacksboro map (the `strata demo`
     map: 5 layers, clearance 30 m, r = 15 m; layer 2 holds the demo's 775 m cruise) with an
     unmapped 30 m mast half-way: the start, the rejoin waypoint and the mast share a cell
     narrower than the turn radius, so the source's SDR window (that one cell) has no room for
     a detour (issue 5, S2 weakness 1). The cell is the first, by index, narrower than R and
-    at least 2·leg long whose surroundings (±R, ±2R across the leg) are free."""
+    at least 2·leg long whose surroundings (±R, ±2R across the leg) are free. Free extension
+    as in the other benchmark worlds; `step_s=2.0` is the daemon's V·Δt growth."""
     from planning.collision import CollisionWorld
     from sta_maps.dem import auto_layers, build
     from sta_maps.model import XL, XR, YBL, YBR, YTL, YTR

@@ -175,8 +175,9 @@ class DdrrtParams:
     shorten_max_checks: int = 32
     shorten_max_failures: int | None = 4  # stop after this many blocked tries in a row
     # … only when the branch is longer than (1 + this) × the planned polyline (start, the
-    # problem's waypoints, goal); None: always
-    shorten_min_excess: float | None = 0.0
+    # problem's waypoints, goal): a branch that follows its plan is left alone without a
+    # query (easy4, canyon: 1–2 % over the plan, 4 queries spent for nothing); None: always
+    shorten_min_excess: float | None = 0.05
     budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5

@@ -22,7 +22,7 @@ from planning.protocols import PlanStatus
 
 @pytest.fixture(scope="module")
 def jacksboro() -> ex.Case:
-    return ex.jacksboro_case()
+    return ex.jacksboro_case(step_s=2.0)  # the daemon's V·Δt growth (the issue's log)
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +149,7 @@ def test_shorten_respects_the_check_budget_and_obstacles() -> None:
 def test_planner_shortens_the_academic_continuation(waypoint: ex.Case) -> None:
     for seed in range(3):
         raw = _solve(waypoint, seed, shorten=False)
-        short = _solve(waypoint, seed)
+        short = _solve(waypoint, seed, shorten_min_excess=None)
         assert raw.status is PlanStatus.EXACT and short.status is PlanStatus.EXACT
         assert raw.path is not None and short.path is not None
         # the planning is the same; only the post-pass differs, and its queries are counted
@@ -201,3 +201,20 @@ def test_arc_cache_grows_the_same_tree_with_fewer_queries(waypoint: ex.Case, see
     assert on.samples == off.samples and on.nodes == off.nodes
     np.testing.assert_allclose(on.forest_xy, off.forest_xy)
     assert on.checks < off.checks
+
+
+def test_shortening_a_wandering_free_extension_branch_on_jacksboro() -> None:
+    """Free extension on the thin-cell case wanders (the branch is ~1.6× the leg); the
+    shortened continuation is much closer to the straight line and stays safe."""
+    case = ex.jacksboro_case()  # free extension
+    ratios = []
+    for seed in range(4):
+        res = _solve(case, seed)
+        assert res.status is PlanStatus.EXACT and res.path is not None
+        before = res.length_unshortened_m or res.path.length_m
+        assert res.path.length_m <= before + 1e-6
+        ratios.append((before, res.path.length_m))
+        dense = res.path.sample(5.0)
+        assert case.truth_clearance_m(dense[:, :2]) >= case.radius_m - 1.0
+        assert ex.curvature_ok(dense[:, :2], case.turn_radius_m)
+    assert sum(a for _, a in ratios) < 0.9 * sum(b for b, _ in ratios)

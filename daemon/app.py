@@ -601,9 +601,9 @@ class Daemon:
         self._revision_decision = d
         # a mission verified moments ago whose count the autopilot still reports is not
         # read again (saves a round of the read-back); otherwise the revision reads first
-        total = self.telemetry.mission_total
+        total = self.telemetry.mission_total  # ArduPilot's total excludes home (item 0)
         fresh = now - self._mission_verified_s < MISSION_FRESH_S and \
-            (total is None or total == len(self.mission)) and \
+            (total is None or total == len(self.mission) - 1) and \
             self.telemetry.mission_id == self._mission_id_verified
         self._transfer = MissionRevision(
             self.link, self._clock, last_good=self.mission, target=target,

@@ -1,9 +1,13 @@
 """The daemon's `PlannerPort` over the real DDRRT (`planning.ddrrt`) and the STA map.
 
+`planner_for` builds it with `DdrrtParams` from the config's `[aircraft]` (airspeed, turn
+radius R = V²/(g·tan φ), seed eq. 3.2.4; the free extension) and the `RoutesRouter`.
 One `plan(request, stop, progress)` call builds the collision world of the map
-(`planning.collision.CollisionWorld.from_map`) plus the sensed obstacles (a box per contact
-point, sized so that with the world's inflation it keeps `obstacle_clearance_m`) and the
-intruder tracks (constant velocity, time-indexed), picks the rejoin waypoint (the first
+(`planning.collision.CollisionWorld.from_map`) plus the sensed obstacles (the request's
+prisms from `daemon.obstacles`, grown so that with the world's inflation they keep
+`obstacle_clearance_m`; without prisms, a box per contact point) and the intruder tracks
+(constant velocity, time-indexed), picks a free start (`start_state`: the aircraft, or
+during a fallback a point ahead on the loiter circle), picks the rejoin waypoint (the first
 mission waypoint past every threatening contact), asks the map's router for the cell route
 from the aircraft's cell to the rejoin waypoint's cell (the SDR window), and runs
 `DDRRT.solve` toward the mission's own waypoints with the injected stop condition (again
@@ -16,7 +20,8 @@ tracks with a margin (`INTRUDER_MARGIN`); when it conflicts, or the DDRRT has no
 parallel leg `offset` beside it, fly it past the encounter, rejoin at 45°), checked the same
 way, against the map's free cells and the world. The planner's decision trace (ENTER_SDR /
 REROUTE / LAYER_CHANGE) is replayed to the supervisor as progress before the decision — the
-DDRRT reports its trace when `solve` returns, not live.
+DDRRT reports its trace when `solve` returns, not live. After a layer change the rest of
+the route is flown at the new layer's altitude when it is free there (`rest_altitude`).
 """
 
 from __future__ import annotations

@@ -58,6 +58,9 @@ class SupervisorSection:
     resume_timeout_s: float = 10.0
     fallback_hold_s: float = 3.0
     planner_budget_s: float = 0.5
+    # without a map: plan on a local map of the sensed prisms (source V-3-6) instead of
+    # falling back at the first threat
+    no_map_planning: bool = False
 
 
 @dataclass(frozen=True)

@@ -68,11 +68,16 @@ def planner_for(sta_map: Any, cfg: Any, *, stock: bool = False) -> sv.PlannerPor
     """The DDRRT port for a loaded map, its `DdrrtParams` from `cfg.aircraft` (airspeed,
     bank limit → turn radius); `stock`: the DDRRT's default parameters (250 m turn radius).
     Without a map, a port that never finds a solution."""
+    a = cfg.aircraft
     if sta_map is None:
+        if cfg.supervisor.no_map_planning:
+            return NoMapPort(r_safe_m=cfg.supervisor.r_safe_m,
+                             obstacle_clearance_m=cfg.supervisor.obstacle_clearance_m,
+                             params=None if stock else ddrrt_params(a.airspeed_mps,
+                                                                    a.max_bank_deg))
         from daemon.app import NoPlanner
 
         return NoPlanner()
-    a = cfg.aircraft
     return DdrrtPort(sta_map, r_safe_m=cfg.supervisor.r_safe_m,
                      obstacle_clearance_m=cfg.supervisor.obstacle_clearance_m,
                      layer=cfg.map.layer if cfg.map.layer >= 0 else None,
@@ -175,6 +180,7 @@ class DdrrtPort:
         self.last_result: Any = None
         self.last_start = ""
         self.attempts = 0
+        self.sensed_in_map = False  # NoMapPort: the sensed prisms are the map's obstacles
 
     def plan(self, request: sv.PlanRequest, stop: Any,
              progress: Callable[[sv.Phase], None]) -> sv.PlannerDecision:
@@ -212,7 +218,8 @@ class DdrrtPort:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION,
                                       reason="no cell route to the rejoin waypoint")
         world = self._world_factory()
-        add_sensed(world, obstacles, request.prisms, self._clearance_m)
+        if not self.sensed_in_map:
+            add_sensed(world, obstacles, request.prisms, self._clearance_m)
         sx, sy, salt, scourse, self.last_start = start_state(request, world)
         world.set_intruders([Intruder(tuple(p), tuple(v), 0.0, self._r_safe_m, id=f"i{k}")
                              for k, (p, v) in enumerate(request.intruders)])
@@ -275,6 +282,66 @@ class DdrrtPort:
                                   f"{len(waypoints)} waypoints, rejoin route[{j}]{note}",
                                   tree_edges=edges, samples=result.samples,
                                   rest_alt_amsl_m=rest_alt)
+
+
+class NoMapPort:
+    """`PlannerPort` without a preloaded map (source V-3-6, the map-less mode of
+    `planning.ddrrt.nomap`): the sensed obstacle prisms of the request (contacts accumulated
+    into boxes, `daemon.obstacles`) become the obstacles of a one-layer local `StaMap`
+    (`layer_half_m` above and below the aircraft, over the aircraft and the route ahead
+    padded by `domain_pad_m`), built with the project's map builder and inflated by
+    `margin_m` (the prisms are already grown by the clearance minus it); the local
+    decomposition gives SDR its cells, and `DdrrtPort` plans on it as on a preloaded map.
+    Only what was sensed is known: the terrain is not (keep the mission above it)."""
+
+    def __init__(self, *, r_safe_m: float, obstacle_clearance_m: float = 100.0,
+                 params: Any = None, margin_m: float = 15.0, layer_half_m: float = 150.0,
+                 domain_pad_m: float = 2000.0, seed: int = 0) -> None:
+        self._r_safe_m = r_safe_m
+        self._clearance_m = obstacle_clearance_m
+        self._params = params
+        self.world_radius_m = float(margin_m)
+        self._layer_half_m = layer_half_m
+        self._pad_m = domain_pad_m
+        self._seed = seed
+        self.last_map: Any = None
+
+    def local_map(self, request: sv.PlanRequest) -> Any:
+        """The one-layer local map of the request's prisms."""
+        import shapely
+
+        from sta_maps.builder import build_from_polygons
+        from sta_maps.terrain import Frame
+
+        x, y, alt = request.position
+        pts = np.vstack([[x, y], np.asarray(request.route, dtype=float).reshape(-1, 3)[:, :2]])
+        lo, hi = pts.min(axis=0) - self._pad_m, pts.max(axis=0) + self._pad_m
+        z_lo, z_hi = alt - self._layer_half_m, alt + self._layer_half_m
+        polys = [pr.footprint for pr in request.prisms
+                 if pr.z_hi_m >= z_lo and pr.z_lo_m <= z_hi]
+        box = shapely.box(lo[0], lo[1], hi[0], hi[1])
+        obst = shapely.intersection(shapely.union_all(polys), box) if polys else None
+        return build_from_polygons((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+                                   [(z_lo, z_hi, obst)], self.world_radius_m,
+                                   Frame.at(0.0, 0.0))
+
+    def plan(self, request: sv.PlanRequest, stop: Any,
+             progress: Callable[[sv.Phase], None]) -> sv.PlannerDecision:
+        if not request.route:
+            return sv.PlannerDecision(request.plan_id, sv.DecisionKind.NO_SOLUTION,
+                                      reason="no map: no route ahead")
+        local = self.local_map(request)
+        self.last_map = local
+        port = DdrrtPort(local, r_safe_m=self._r_safe_m,
+                         obstacle_clearance_m=self._clearance_m, layer=0,
+                         params=self._params, seed=self._seed)
+        port.sensed_in_map = True
+        d = port.plan(request, stop, progress)
+        return sv.PlannerDecision(
+            d.plan_id, d.kind, waypoints=d.waypoints, rejoin_index=d.rejoin_index,
+            replace_current=d.replace_current, tree_edges=d.tree_edges, samples=d.samples,
+            reason=f"no map: local map of {len(request.prisms)} sensed prism(s), "
+            f"{local.n_cells} cells; {d.reason}")
 
 
 def rest_altitude(last: sv.Waypoint, rest: np.ndarray, world: Any

@@ -230,3 +230,41 @@ def test_after_a_layer_change_the_rest_of_the_route_stays_in_the_new_layer() -> 
     world.add_box(-500.0, 2400.0, 500.0, 2600.0, 800.0, 900.0, id="mesa")
     alt, note = rest_altitude((0.0, 1500.0, 850.0), rest, world)
     assert alt is None and "kept" in note
+
+
+def test_without_a_map_the_sensed_prisms_give_a_local_map_and_a_detour() -> None:
+    from daemon.app import NoPlanner
+    from daemon.planner_adapter import NoMapPort
+
+    assert isinstance(planner_for(None, DaemonConfig()), NoPlanner)
+    cfg = parse("[supervisor]\nno_map_planning = true\n")
+    port = planner_for(None, cfg)
+    assert isinstance(port, NoMapPort)
+    mast = _cylinder_points(0.0, 1500.0, 20.0, 560.0, 760.0, n=300)
+    field = ObstacleField.build(mast, grow_m=CLEARANCE - R_MAP)
+    route = ((0.0, 1500.0, 650.0), (0.0, 3000.0, 650.0), (0.0, 4500.0, 650.0))
+    req = sv.PlanRequest(plan_id=1, now_s=0.0, position=(0.0, 0.0, 650.0),
+                         velocity_mps=(0.0, 30.0, 0.0), course_rad=math.pi / 2,
+                         airspeed_mps=30.0, current_seq=1, route=route,
+                         obstacles=tuple(map(tuple, field.points.tolist())), intruders=(),
+                         prisms=field.prisms)
+    import time
+
+    decision = None
+    for seed in range(3):  # randomised: a few seeds, each with the daemon's budget
+        port._seed = seed
+        t_end = time.monotonic() + 3.0
+        decision = port.plan(req, lambda t_end=t_end: time.monotonic() >= t_end,
+                             lambda _p: None)
+        if decision.waypoints:
+            break
+    assert decision is not None and decision.kind is not sv.DecisionKind.NO_SOLUTION, \
+        decision.reason
+    assert "no map" in decision.reason and port.last_map.n_cells > 1
+    # the detour (from the aircraft through the waypoints to the rejoin waypoint) keeps the
+    # clearance from the mast (its 20 m radius, the prism's growth minus a cell's slack)
+    xyz = np.array([req.position, *decision.waypoints, route[decision.rejoin_index]])
+    from daemon.monitor import points_to_polyline_m
+
+    d = points_to_polyline_m(np.array([[0.0, 1500.0, 650.0]]), xyz)
+    assert float(d[0]) >= 20.0 + CLEARANCE - R_MAP

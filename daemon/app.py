@@ -67,6 +67,7 @@ FIELD_REBUILD_S = 0.1  # a stream of contacts rebuilds the prisms at most this o
 MISSION_FRESH_S = 10.0
 TRACK_PERIOD_S = 1.0  # the flown track kept for the fallback's centres: one point a second
 TRACK_POINTS = 180
+PROGRESS_M = 200.0  # progress: the distance to the mission's goal shrank by this much
 DEFAULT_MARGIN_M = 15.0  # the safety radius r without a map (a map's own inflation with one)
 LOOP_PERIOD_S = 0.01
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
@@ -239,6 +240,10 @@ class Daemon:
         self.margin_m = float(getattr(self._planner_port, "world_radius_m", 0.0)) or (
             _map_radius_m(sta_map) if sta_map is not None else DEFAULT_MARGIN_M)
         self._fallback_world: Any = None
+        self._progress_goal: tuple[float, float] | None = None
+        self._progress_best_m = math.inf
+        self._progress_best_s = 0.0
+        self._last_accept_s = -math.inf
         self.on_upload: Callable[[UploadResult, float], None] | None = None
         self.ready = threading.Event()
 
@@ -386,6 +391,7 @@ class Daemon:
             if pose is not None:
                 self._next_track_s = now + TRACK_PERIOD_S
                 self.track.append((pose.x_m, pose.y_m, pose.alt_amsl_m))
+                self._check_progress(now, pose)
         if now >= self._next_watch_s:
             self._next_watch_s = now + THREAT_WATCH_PERIOD_S
             self._last_watch_s = now
@@ -435,6 +441,8 @@ class Daemon:
                                                           UploadResult.RESTORED):
                 self._set_mission(rep.mission, rep.result.value)
             d = self._revision_decision
+            if rep.result is UploadResult.ACCEPTED:
+                self._last_accept_s = self._clock()
             if rep.result is UploadResult.ACCEPTED and d is not None:
                 # hysteresis: the contacts this revision was planned around are judged
                 # against their prisms from now on, not the clearance sphere
@@ -525,6 +533,29 @@ class Daemon:
                                               grow_m=self.grow_m)
             self._field_key = key
         return self._field
+
+    def _check_progress(self, now: float, pose: Pose) -> None:
+        """NoProgress when revisions were flown (one accepted since the last progress) but
+        the aircraft has not got PROGRESS_M closer to the mission's last positioned item for
+        `progress_timeout_s`."""
+        if self.mission is None or self.geo is None:
+            return
+        last = next((it for it in reversed(self.mission[1:]) if it.has_position), None)
+        if last is None:
+            return
+        goal = self.geo.to_local(last.lat_deg, last.lon_deg)
+        d = math.hypot(goal[0] - pose.x_m, goal[1] - pose.y_m)
+        if self._progress_goal is None or math.hypot(goal[0] - self._progress_goal[0],
+                                                     goal[1] - self._progress_goal[1]) > 1.0:
+            self._progress_goal = goal
+            self._progress_best_m, self._progress_best_s = d, now
+        elif d < self._progress_best_m - PROGRESS_M:
+            self._progress_best_m, self._progress_best_s = d, now
+        limit = self.cfg.supervisor.progress_timeout_s
+        if not self.state.gave_up and self._last_accept_s >= self._progress_best_s and \
+                now - self._progress_best_s > limit:
+            self._step(sv.NoProgress(now, f"{d:.0f} m from the goal, no {PROGRESS_M:.0f} m "
+                                     f"closer in {limit:g} s of revisions"))
 
     def _check_resume(self, now: float) -> None:
         if self.state.phase is not sv.Phase.RESUME:

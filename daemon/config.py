@@ -58,6 +58,9 @@ class SupervisorSection:
     resume_timeout_s: float = 10.0
     fallback_hold_s: float = 3.0
     planner_budget_s: float = 0.5
+    # revisions flown without getting PROGRESS_M closer to the mission's goal for this long:
+    # fallback, held (the reroutes do not converge)
+    progress_timeout_s: float = 60.0
     # without a map: plan on a local map of the sensed prisms (source V-3-6) instead of
     # falling back at the first threat
     no_map_planning: bool = False

@@ -167,8 +167,18 @@ class Health:
     may_command: bool
 
 
+@dataclass(frozen=True)
+class NoProgress:
+    """Revisions keep being flown but the aircraft has not got closer to the mission's goal
+    for the progress timeout: the reroutes do not converge (an obstacle over the goal seen
+    piece by piece) — fall back and stay there."""
+
+    now_s: float
+    reason: str
+
+
 Event = (Tick | ThreatDetected | ThreatCleared | PlannerProgress | PlannerDecided |
-         UploadFinished | ResumeConfirmed | Health)
+         UploadFinished | ResumeConfirmed | Health | NoProgress)
 
 
 # -- actions -----------------------------------------------------------------------------------
@@ -251,6 +261,7 @@ class SupervisorState:
     held: tuple[Action, ...] = field(default=())  # commands waiting for fresh telemetry
     transitions: int = 0
     fell_back: bool = False  # FALLBACK was commanded since the last NOMINAL
+    gave_up: bool = False  # NoProgress: the fallback is held (no replan, no resume)
 
 
 def _go(state: SupervisorState, to: Phase, now_s: float, reason: str,
@@ -284,6 +295,16 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
     phase = state.phase
     if isinstance(event, Health):
         state = replace(state, may_command=event.may_command)
+    elif isinstance(event, NoProgress):
+        if not state.gave_up:
+            state = replace(state, gave_up=True)
+            if phase is Phase.FALLBACK:
+                state = replace(state, reason=f"no progress: {event.reason}; held")
+            else:
+                state = _fallback(state, cfg, now, f"no progress: {event.reason}; held",
+                                  actions)
+    elif state.gave_up:
+        pass  # the fallback holds: nothing replans or resumes it
     elif isinstance(event, ThreatDetected):
         state = replace(state, threat=True)
         if phase is Phase.NOMINAL or phase is Phase.RESUME:

@@ -268,3 +268,19 @@ def test_without_a_map_the_sensed_prisms_give_a_local_map_and_a_detour() -> None
 
     d = points_to_polyline_m(np.array([[0.0, 1500.0, 650.0]]), xyz)
     assert float(d[0]) >= 20.0 + CLEARANCE - R_MAP
+
+
+def test_no_progress_falls_back_and_holds() -> None:
+    cfg = sv.SupervisorConfig()
+    st = sv.SupervisorState(may_command=True)
+    st, acts = sv.step(st, sv.ThreatDetected(1.0, "x"), cfg)
+    assert st.phase is sv.Phase.THREAT
+    st, acts = sv.step(st, sv.NoProgress(2.0, "stuck"), cfg)
+    assert st.phase is sv.Phase.FALLBACK and st.gave_up
+    assert any(isinstance(a, sv.CommandFallback) for a in acts)
+    assert any(isinstance(a, sv.CancelPlan) for a in acts)
+    # held: the hold timeout neither replans nor resumes, threats are ignored
+    for ev in (sv.Tick(100.0), sv.ThreatDetected(101.0, "y"), sv.ThreatCleared(102.0),
+               sv.Tick(200.0), sv.NoProgress(201.0, "again")):
+        st, acts = sv.step(st, ev, cfg)
+        assert st.phase is sv.Phase.FALLBACK and not acts

@@ -754,15 +754,20 @@ class DDRRT:
                 new_node = self._add(run, node, ext)
             else:
                 self._mark_collision(run, node, ext, None)
-        if (not rooted and new_node is not None and self.params.sdr_sight_breach
-                and (sched.next_cell is None or self.params.sdr_sight_breach_any)
-                and self._sight_breach(run, new_node)):
+        sight = (self._sight_breach(run, new_node)
+                 if (not rooted and new_node is not None and self.params.sdr_sight_breach
+                     and (sched.next_cell is None or self.params.sdr_sight_breach_any))
+                 else None)
+        if sight is not None and new_node is not None:
             # the new node (the forest's last) roots a new tree: Appendix A's hand-over to a
-            # tree that has passed the threat, for a window with no next cell (ours)
+            # tree that has passed the threat, for a window with no next cell (ours); the
+            # verified way to the waypoint, if any, is its first branch
             run.forest.promote_last_to_root()
             run.active_tree = int(run.forest.tree[new_node])
             run.schedule = replace(sched, used=sched.used + 1, i_seq=sched.i_seq_max,
                                    trees_rooted=sched.trees_rooted + 1)
+            for e in sight:
+                new_node = self._add(run, new_node, e)
             return new_node
         run.schedule = sched.after_iteration(rooted)
         return new_node
@@ -810,17 +815,44 @@ class DDRRT:
             x = self._sample_in(cells, u, v)
         return x
 
-    def _sight_breach(self, run: _Run, node: int) -> bool:
-        """Ours: a straight line from `node` to the active waypoint is free (one motion
-        query) — the node is clear of the threat in a window with no next cell."""
+    def _sight_breach(self, run: _Run, node: int) -> tuple[Extension, ...] | None:
+        """Ours: is `node` clear of the threat toward the active waypoint? One motion query.
+        With free fixed-wing extension the query is the flyable way there — the max-rate
+        turn to face the waypoint, then the arc onto it (`steering`) — and its edges are
+        returned to be added; otherwise (V·Δt growth, holonomic) the straight line to the
+        waypoint, and no edge. None when blocked."""
         p = run.forest.pose[node]
+        px, py, ph = float(p[X]), float(p[Y]), float(p[PSI])
         tgt = np.asarray(run.seq.target, float)
-        pts = np.array([[p[X], p[Y]], tgt])
-        ts = None
-        if run.queries.time_indexed:
-            ts = np.array([float(p[T]), float(p[T]) + math.dist(pts[0], pts[1])
-                           / self.params.airspeed_mps])
-        return run.queries.motion(pts, ts)
+        tx, ty = float(tgt[0]), float(tgt[1])
+        edges: tuple[Extension, ...] = ()
+        if self.steer.fixed_wing and self.steer.step_m is None:
+            ext1 = self.steer.extend(px, py, ph, tx, ty)
+            if ext1.reached:
+                edges = (ext1,)
+            else:
+                ext2 = self.steer.extend(ext1.end_x_m, ext1.end_y_m, ext1.end_heading_rad,
+                                         tx, ty)
+                if ext2.reached:
+                    edges = (ext1, ext2)
+        if edges:
+            parts, s0, starts = [], 0.0, []
+            x, y, h = px, py, ph
+            for e in edges:
+                c = self.steer.chords(x, y, h, e)
+                parts.append(c[:, :2] if not parts else c[1:, :2])
+                starts.append(s0 + np.linspace(0.0, e.length_m, c.shape[0])
+                              if not starts else
+                              s0 + np.linspace(0.0, e.length_m, c.shape[0])[1:])
+                s0 += e.length_m
+                x, y, h = e.end_x_m, e.end_y_m, e.end_heading_rad
+            pts = np.vstack(parts)
+            s_m = np.concatenate(starts)
+        else:
+            pts = np.array([[px, py], [tx, ty]])
+            s_m = np.array([0.0, math.dist(pts[0], pts[1])])
+        ts = float(p[T]) + s_m / self.params.airspeed_mps if run.queries.time_indexed else None
+        return edges if run.queries.motion(pts, ts) else None
 
     def _after_breach(self, run: _Run) -> None:
         sched = run.schedule

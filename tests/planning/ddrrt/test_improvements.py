@@ -203,18 +203,35 @@ def test_arc_cache_grows_the_same_tree_with_fewer_queries(waypoint: ex.Case, see
     assert on.checks < off.checks
 
 
-def test_shortening_a_wandering_free_extension_branch_on_jacksboro() -> None:
-    """Free extension on the thin-cell case wanders (the branch is ~1.6× the leg); the
-    shortened continuation is much closer to the straight line and stays safe."""
-    case = ex.jacksboro_case()  # free extension
-    ratios = []
-    for seed in range(4):
+def test_shortening_a_wandering_branch_on_the_open_canyon_plateau() -> None:
+    """On the open Grand Canyon plateau layer the branch wanders (~1.8× the straight line);
+    the shortened continuation is much shorter, safe and flyable."""
+    from tests.conftest import shared_dem
+
+    case = ex.plateau_case(shared_dem("grand_canyon"))
+    before_m, after_m = 0.0, 0.0
+    for seed in range(3):
         res = _solve(case, seed)
         assert res.status is PlanStatus.EXACT and res.path is not None
         before = res.length_unshortened_m or res.path.length_m
         assert res.path.length_m <= before + 1e-6
-        ratios.append((before, res.path.length_m))
+        before_m += before
+        after_m += res.path.length_m
         dense = res.path.sample(5.0)
         assert case.truth_clearance_m(dense[:, :2]) >= case.radius_m - 1.0
         assert ex.curvature_ok(dense[:, :2], case.turn_radius_m)
-    assert sum(a for _, a in ratios) < 0.9 * sum(b for b, _ in ratios)
+    assert after_m < 0.9 * before_m
+
+
+def test_sight_breach_with_free_extension_flies_onto_the_waypoint() -> None:
+    """Free extension on the thin-cell case: the sight breach query is the flyable turn and
+    arc onto the waypoint, added as the new tree's first branch — few checks, no wander."""
+    case = ex.jacksboro_case()  # free extension
+    for seed in range(4):
+        res = _solve(case, seed)
+        assert res.status is PlanStatus.EXACT and res.path is not None
+        assert EventKind.LAYER_CHANGE not in [e.kind for e in res.events]
+        assert res.path.length_m < 1.3 * 3000.0
+        dense = res.path.sample(5.0)
+        assert case.truth_clearance_m(dense[:, :2]) >= case.radius_m - 1.0
+        assert ex.curvature_ok(dense[:, :2], case.turn_radius_m)

@@ -229,6 +229,7 @@ class Daemon:
         self._next_watch_s = float("-inf")
         self._last_watch_s = float("-inf")
         self._field_built_s = float("-inf")
+        self._field_cost_s = 0.0  # wall seconds of the last prism build (throttles the monitor)
         self._next_publish_s = float("-inf")
         self.track: deque[tuple[float, float, float]] = deque(maxlen=TRACK_POINTS)
         self._next_track_s = float("-inf")
@@ -513,8 +514,9 @@ class Daemon:
                        fresh: bool = False) -> ObstacleField:
         """The remembered obstacle points (expired ones dropped) without those the map
         explains, merged into prisms (`daemon.obstacles`); rebuilt only when the points or
-        the aircraft's layer changed, and for the monitor at most every FIELD_REBUILD_S
-        while contacts stream in (`fresh`: whenever they changed — plans, fallbacks)."""
+        the aircraft's layer changed, and for the monitor at most every FIELD_REBUILD_S (or
+        5 × the last build's cost, so building takes ≤ 20 % of a core) while contacts
+        stream in (`fresh`: whenever they changed — plans, fallbacks)."""
         while self.obstacles and now - self.obstacles[0].received_s > OBSTACLE_MEMORY_S:
             self.obstacles.popleft()
         pose = pose or self._pose()
@@ -524,13 +526,17 @@ class Daemon:
                else None, id(obs[-1]) if obs else None, layer)
         stale = self._field is None or key != self._field_key
         if stale and not fresh and self._field is not None and len(self._field.points) and \
-                now - self._field_built_s < FIELD_REBUILD_S and key[-1] == self._field_key[-1]:
+                now - self._field_built_s < max(FIELD_REBUILD_S, 5.0 * self._field_cost_s *
+                                                self.cfg.time_scale) and \
+                key[-1] == self._field_key[-1]:
             stale = False  # a stream of contacts: rebuild at most every FIELD_REBUILD_S
         if stale:
             self._field_built_s = now
+            t0 = time.perf_counter()
             pts = np.array([[o.x_m, o.y_m, o.alt_amsl_m] for o in obs]).reshape(-1, 3)
             self._field = ObstacleField.build(pts, sta_map=self._map, layer=layer,
                                               grow_m=self.grow_m)
+            self._field_cost_s = time.perf_counter() - t0
             self._field_key = key
         return self._field
 

@@ -245,6 +245,7 @@ class Daemon:
         self._progress_best_m = math.inf
         self._progress_best_s = 0.0
         self._last_accept_s = -math.inf
+        self._promise_until_s = -math.inf  # the last revision's own time to progress
         self.on_upload: Callable[[UploadResult, float], None] | None = None
         self.ready = threading.Event()
 
@@ -444,6 +445,7 @@ class Daemon:
             d = self._revision_decision
             if rep.result is UploadResult.ACCEPTED:
                 self._last_accept_s = self._clock()
+                self._promise_until_s = self._progress_promise(self._last_accept_s)
             if rep.result is UploadResult.ACCEPTED and d is not None:
                 # hysteresis: the contacts this revision was planned around are judged
                 # against their prisms from now on, not the clearance sphere
@@ -559,9 +561,29 @@ class Daemon:
             self._progress_best_m, self._progress_best_s = d, now
         limit = self.cfg.supervisor.progress_timeout_s
         if not self.state.gave_up and self._last_accept_s >= self._progress_best_s and \
-                now - self._progress_best_s > limit:
+                now - self._progress_best_s > limit and now > self._promise_until_s:
             self._step(sv.NoProgress(now, f"{d:.0f} m from the goal, no {PROGRESS_M:.0f} m "
                                      f"closer in {limit:g} s of revisions"))
+
+    def _progress_promise(self, now: float) -> float:
+        """When the revision just verified, flown as planned, brings the aircraft PROGRESS_M
+        closer to the goal than its best so far (+ 20 s): a long detour that does lead
+        back is given its time; −inf if the planned route never gets closer."""
+        pose = self._pose()
+        route = self._route_local()
+        if pose is None or not route or self._progress_goal is None:
+            return -math.inf
+        poly = np.array([[pose.x_m, pose.y_m], *[(x, y) for x, y, _z in route]])
+        seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+        s_m = np.concatenate([[0.0], np.cumsum(seg)])
+        q = np.arange(0.0, s_m[-1] + 1e-9, 50.0)
+        xy = np.column_stack([np.interp(q, s_m, poly[:, 0]), np.interp(q, s_m, poly[:, 1])])
+        d = np.hypot(xy[:, 0] - self._progress_goal[0], xy[:, 1] - self._progress_goal[1])
+        ok = np.flatnonzero(d < self._progress_best_m - PROGRESS_M)
+        if ok.size == 0:
+            return -math.inf
+        speed = max(self.telemetry.groundspeed_mps or self.cfg.aircraft.airspeed_mps, 10.0)
+        return now + float(q[ok[0]]) / speed + 20.0
 
     def _check_resume(self, now: float) -> None:
         if self.state.phase is not sv.Phase.RESUME:

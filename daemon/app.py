@@ -246,6 +246,9 @@ class Daemon:
         self._progress_best_s = 0.0
         self._last_accept_s = -math.inf
         self._promise_until_s = -math.inf  # the last revision's own time to progress
+        # where the autopilot's current leg starts after a revision restarted it (ArduPlane
+        # sets the leg's origin to the aircraft's position on a change of current item)
+        self._leg_origin: tuple[int, tuple[float, float, float]] | None = None
         self.on_upload: Callable[[UploadResult, float], None] | None = None
         self.ready = threading.Event()
 
@@ -446,6 +449,10 @@ class Daemon:
             if rep.result is UploadResult.ACCEPTED:
                 self._last_accept_s = self._clock()
                 self._promise_until_s = self._progress_promise(self._last_accept_s)
+                pose = self._pose()
+                cur = self.telemetry.current_seq
+                if pose is not None and cur is not None:
+                    self._leg_origin = (cur, (pose.x_m, pose.y_m, pose.alt_amsl_m))
             if rep.result is UploadResult.ACCEPTED and d is not None:
                 # hysteresis: the contacts this revision was planned around are judged
                 # against their prisms from now on, not the clearance sphere
@@ -497,7 +504,7 @@ class Daemon:
                                field.points[~acc], tracks, r_safe_m=s.r_safe_m,
                                lookahead_m=speed * s.lookahead_s, lookahead_s=s.lookahead_s,
                                obstacle_clearance_m=s.obstacle_clearance_m, speed_mps=speed,
-                               accounted_boxes=boxes)
+                               accounted_boxes=boxes, leg_start=self._leg_start())
         if reason is not None:
             self._last_threat_s = now
             if not self.state.threat or self.state.phase is sv.Phase.NOMINAL:
@@ -541,6 +548,21 @@ class Daemon:
             self._field_cost_s = time.perf_counter() - t0
             self._field_key = key
         return self._field
+
+    def _leg_start(self) -> tuple[float, float, float] | None:
+        """Where the leg the autopilot flies now starts: the aircraft's position when a
+        revision restarted the current item, else the previous positioned mission item."""
+        cur = self.telemetry.current_seq
+        if cur is None or self.mission is None or self.geo is None:
+            return None
+        if self._leg_origin is not None and self._leg_origin[0] == cur:
+            return self._leg_origin[1]
+        home = self._home_alt_m()
+        for it in reversed(self.mission[1:cur]):
+            if it.has_position:
+                x, y = self.geo.to_local(it.lat_deg, it.lon_deg)
+                return (x, y, it.z_m + (home if it.frame in (3, 6) else 0.0))
+        return None
 
     def _check_progress(self, now: float, pose: Pose) -> None:
         """NoProgress when revisions were flown (one accepted since the last progress) but

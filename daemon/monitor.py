@@ -88,13 +88,17 @@ def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
                   lookahead_m: float, lookahead_s: float,
                   obstacle_clearance_m: float | None = None,
                   speed_mps: float | None = None,
-                  accounted_boxes: np.ndarray | None = None) -> str | None:
+                  accounted_boxes: np.ndarray | None = None,
+                  leg_start: Sequence[float] | None = None) -> str | None:
     """Why the legs ahead are threatened, or None. Obstacle points count within
     `obstacle_clearance_m` (default `r_safe_m`), intruders by their CPA against `r_safe_m`:
     with `speed_mps`, against the legs ahead flown at that speed (within `lookahead_s`);
     without, against the straight line at the current velocity (`Track.cpa`).
     `accounted_boxes` (B, 6: lo xyz, hi xyz): contacts already planned around, a threat only
-    where the legs ahead enter their box (boxes holding the aircraft itself are skipped)."""
+    where the legs ahead enter their box (boxes holding the aircraft itself are skipped).
+    `leg_start`: where the leg being flown starts (the autopilot tracks the line from there
+    to the current waypoint, not the line from wherever the aircraft is while it turns
+    onto it); the accounted boxes are judged on the legs from there."""
     clearance = r_safe_m if obstacle_clearance_m is None else obstacle_clearance_m
     poly = legs_ahead(position, route, lookahead_m)
     if accounted_boxes is not None and len(accounted_boxes):
@@ -103,7 +107,10 @@ def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
         # a box the aircraft is already in is one it is leaving on the planned legs (the
         # planner started outside it); only boxes the legs run into count
         inside = np.all((boxes[:, :3] <= p0) & (p0 <= boxes[:, 3:]), axis=1)
-        hit_box = segments_hit_boxes(poly[:-1], poly[1:], boxes[~inside])
+        legs = poly if leg_start is None else legs_ahead(
+            np.asarray(leg_start, dtype=float), route,
+            lookahead_m + float(np.linalg.norm(np.asarray(leg_start, float) - p0)))
+        hit_box = segments_hit_boxes(legs[:-1], legs[1:], boxes[~inside])
         if hit_box.any():
             return f"{int(hit_box.sum())} planned-around obstacle cell(s) entered by the " \
                    f"legs ahead"

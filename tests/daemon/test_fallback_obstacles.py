@@ -284,3 +284,21 @@ def test_no_progress_falls_back_and_holds() -> None:
                sv.Tick(200.0), sv.NoProgress(201.0, "again")):
         st, acts = sv.step(st, ev, cfg)
         assert st.phase is sv.Phase.FALLBACK and not acts
+
+
+def test_accounted_boxes_are_judged_on_the_leg_the_autopilot_tracks() -> None:
+    # a planned-around box just left of the leg (0,0)→(0,2000); the aircraft drifted 150 m
+    # left while turning onto it: its straight line to the waypoint cuts the box, the
+    # tracked leg does not
+    box = np.array([[-120.0, 900.0, 600.0, -60.0, 1100.0, 800.0]])
+    kw = dict(r_safe_m=463.0, lookahead_m=3000.0, lookahead_s=100.0,
+              obstacle_clearance_m=CLEARANCE)
+    pos = np.array([-150.0, 200.0, 700.0])
+    route = [(0.0, 2000.0, 700.0)]
+    none = np.zeros((0, 3))
+    assert threat_reason(pos, route, none, [], accounted_boxes=box, **kw) is not None
+    assert threat_reason(pos, route, none, [], accounted_boxes=box,
+                         leg_start=(0.0, 0.0, 700.0), **kw) is None
+    # a tracked leg that does enter the box still counts
+    assert threat_reason(pos, [(-90.0, 2000.0, 700.0)], none, [], accounted_boxes=box,
+                         leg_start=(-90.0, 0.0, 700.0), **kw) is not None

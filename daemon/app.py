@@ -736,8 +736,15 @@ class Daemon:
         v = max(self.telemetry.airspeed_mps or ac.airspeed_mps, ac.airspeed_mps)
         from daemon.planner_adapter import turn_radius_m
 
+        alt = pose.alt_amsl_m
+        route = self._route_local()
+        if route and self._map is not None and abs(route[0][2] - alt) > 20.0 and \
+                self._map.layer_of_altitude(route[0][2]) is not None:
+            # climbing or descending to a new layer: hold at the altitude being flown to, not
+            # between the layers (where a wall's top can be)
+            alt = float(route[0][2])
         return choose_fallback(
-            a.kind, checker, position=(pose.x_m, pose.y_m, pose.alt_amsl_m),
+            a.kind, checker, position=(pose.x_m, pose.y_m, alt),
             course_rad=math.atan2(pose.vy_mps, pose.vx_mps) if math.hypot(
                 pose.vx_mps, pose.vy_mps) > 1.0 else math.pi / 2 - pose.yaw_rad,
             track=np.array(self.track).reshape(-1, 3), loiter_radius_m=ac.loiter_radius_m,

@@ -101,7 +101,8 @@ def add_sensed(world: Any, obstacles: np.ndarray, prisms: Sequence[Any],
 
 def start_state(request: sv.PlanRequest, world: Any) -> tuple[float, float, float, float, str]:
     """(x_m, y_m, alt_amsl_m, course_rad, why) the DDRRT starts from: the aircraft itself
-    when no loiter is flown and its position is free; during a loiter, the first free point
+    when no loiter is flown and its position is free; during a loiter (the aircraft within
+    r/4 of the circle), the first free point
     ahead on the circle (LOITER_LEAD_S of flight) with the circle's tangent heading — the
     aircraft is there by the time the revision is uploaded, and a point on a circle chosen
     clear is free where the aircraft itself, turning, may not be; otherwise the first free
@@ -111,7 +112,12 @@ def start_state(request: sv.PlanRequest, world: Any) -> tuple[float, float, floa
     x, y, alt = request.position
     v = max(request.airspeed_mps, 10.0)
     cands: list[tuple[float, float, float, float, str]] = []
-    if request.loiter is not None:
+    on_circle = request.loiter is not None and abs(math.hypot(
+        x - request.loiter[0], y - request.loiter[1]) - request.loiter[3]) <= \
+        0.25 * request.loiter[3]
+    if request.loiter is not None and on_circle:
+        # only once the aircraft flies the circle: while it is still on its way there, the
+        # revision would be flown from where it is, not from the circle
         cx, cy, calt, r = request.loiter
         circle = LoiterCircle(cx, cy, calt, r)
         for t in LOITER_LEAD_S:

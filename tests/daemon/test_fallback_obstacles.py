@@ -173,11 +173,11 @@ def test_slab_test_and_the_monitor_hysteresis() -> None:
 
 def test_replanning_from_a_loiter_starts_ahead_on_the_circle_and_free() -> None:
     m = _map()
-    pts = _cylinder_points(0.0, 120.0, 30.0, 600.0, 740.0)
+    pts = _cylinder_points(0.0, 60.0, 30.0, 600.0, 740.0)
     field = ObstacleField.build(pts, sta_map=m, layer=0, grow_m=CLEARANCE - R_MAP)
     world = _world(m, field)
-    # the aircraft is inside the sensed obstacle's prism (it turned into it): not free
-    req = sv.PlanRequest(plan_id=1, now_s=0.0, position=(0.0, 40.0, 700.0),
+    # the aircraft, on its loiter circle, is inside the sensed obstacle's prism: not free
+    req = sv.PlanRequest(plan_id=1, now_s=0.0, position=(0.0, -50.0, 700.0),
                          velocity_mps=(30.0, 0.0, 0.0), course_rad=0.0, airspeed_mps=30.0,
                          current_seq=1, route=((0.0, 3000.0, 700.0),), obstacles=(),
                          intruders=(), prisms=field.prisms, loiter=(0.0, -200.0, 700.0, 150.0))
@@ -189,6 +189,9 @@ def test_replanning_from_a_loiter_starts_ahead_on_the_circle_and_free() -> None:
     # the heading is the circle's tangent (clockwise)
     radial = math.atan2(y + 200.0, x)
     assert math.cos(course - (radial - math.pi / 2)) == pytest.approx(1.0, abs=1e-6)
+    # still on its way to the circle (far from it): the circle is not the start
+    far = sv.PlanRequest(**{**req.__dict__, "position": (0.0, 400.0, 700.0)})
+    assert "loiter circle" not in start_state(far, world)[4]
 
 
 def test_planner_for_takes_the_turn_radius_from_the_config() -> None:

@@ -504,7 +504,8 @@ class Daemon:
                                field.points[~acc], tracks, r_safe_m=s.r_safe_m,
                                lookahead_m=speed * s.lookahead_s, lookahead_s=s.lookahead_s,
                                obstacle_clearance_m=s.obstacle_clearance_m, speed_mps=speed,
-                               accounted_boxes=boxes, leg_start=self._leg_start())
+                               accounted_boxes=boxes, leg_start=self._leg_start(),
+                               accounted_points=field.points[acc])
         if reason is not None:
             self._last_threat_s = now
             if not self.state.threat or self.state.phase is sv.Phase.NOMINAL:

@@ -89,7 +89,8 @@ def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
                   obstacle_clearance_m: float | None = None,
                   speed_mps: float | None = None,
                   accounted_boxes: np.ndarray | None = None,
-                  leg_start: Sequence[float] | None = None) -> str | None:
+                  leg_start: Sequence[float] | None = None,
+                  accounted_points: np.ndarray | None = None) -> str | None:
     """Why the legs ahead are threatened, or None. Obstacle points count within
     `obstacle_clearance_m` (default `r_safe_m`), intruders by their CPA against `r_safe_m`:
     with `speed_mps`, against the legs ahead flown at that speed (within `lookahead_s`);
@@ -98,9 +99,17 @@ def threat_reason(position: np.ndarray, route: Sequence[Sequence[float]],
     where the legs ahead enter their box (boxes holding the aircraft itself are skipped).
     `leg_start`: where the leg being flown starts (the autopilot tracks the line from there
     to the current waypoint, not the line from wherever the aircraft is while it turns
-    onto it); the accounted boxes are judged on the legs from there."""
+    onto it); the accounted boxes are judged on the legs from there. `accounted_points`
+    (the contacts in those boxes) still count within half the clearance of the legs from
+    the aircraft: a floor the hysteresis never lifts (an aircraft drifting into a wall)."""
     clearance = r_safe_m if obstacle_clearance_m is None else obstacle_clearance_m
     poly = legs_ahead(position, route, lookahead_m)
+    if accounted_points is not None and len(accounted_points):
+        d = points_to_polyline_m(np.asarray(accounted_points, dtype=float).reshape(-1, 3),
+                                 poly)
+        if float(d.min()) < 0.5 * clearance:
+            return f"planned-around obstacle point {float(d.min()):.0f} m from the legs " \
+                   f"ahead (< {0.5 * clearance:.0f} m)"
     if accounted_boxes is not None and len(accounted_boxes):
         boxes = np.asarray(accounted_boxes, dtype=float).reshape(-1, 6)
         p0 = np.asarray(position, dtype=float)

@@ -166,6 +166,11 @@ def test_slab_test_and_the_monitor_hysteresis() -> None:
     assert threat_reason(pos, route, pts, [], **kw) is not None  # the sphere: a threat
     acc = cell_boxes(pts, grow_m=CLEARANCE - R_MAP + 0.7 * R_MAP, pad_z_m=30.0 + 0.7 * R_MAP)
     assert threat_reason(pos, route, pts[:0], [], accounted_boxes=acc, **kw) is None
+    # a planned-around point within half the clearance of the legs always counts
+    assert threat_reason(np.array([0.0, 0.0, 920.0]), [(0.0, 3000.0, 920.0)], pts[:0], [],
+                         accounted_boxes=acc, accounted_points=pts, **kw) is not None
+    assert threat_reason(pos, route, pts[:0], [], accounted_boxes=acc, accounted_points=pts,
+                         **kw) is None
     # ... but legs that dive into the planned-around prisms do re-trigger
     assert threat_reason(np.array([0.0, 0.0, 900.0]), [(0.0, 3000.0, 900.0)], pts[:0], [],
                          accounted_boxes=acc, **kw) is not None

@@ -30,7 +30,9 @@ are the checker's business). Deterministic for a seed: all randomness comes from
 Where we differ from the source (and why) is listed in docs/ddrrt.md: area-uniform sampling by
 default, arcs instead of straight extensions for the fixed-wing case, the waypoint test on the
 first goal-directed collision, the breach rule that skips waypoints behind the breach, and
-optional B2 disc cap on the SDR budget.
+optional B2 disc cap on the SDR budget; session 2 added the lateral SDR window and the sight
+breach (thin cells), path shortening after success (`shorten`) and the arc cache (fewer
+validity queries for the same tree).
 """
 
 from __future__ import annotations

@@ -738,12 +738,6 @@ class Daemon:
         from daemon.planner_adapter import turn_radius_m
 
         alt = pose.alt_amsl_m
-        route = self._route_local()
-        if route and self._map is not None and abs(route[0][2] - alt) > 20.0 and \
-                self._map.layer_of_altitude(route[0][2]) is not None:
-            # climbing or descending to a new layer: hold at the altitude being flown to, not
-            # between the layers (where a wall's top can be)
-            alt = float(route[0][2])
         return choose_fallback(
             a.kind, checker, position=(pose.x_m, pose.y_m, alt),
             course_rad=math.atan2(pose.vy_mps, pose.vx_mps) if math.hypot(

@@ -130,7 +130,8 @@ def _bench(args: argparse.Namespace) -> int:
         if dem is not None:
             cases.append(ex.canyon_case(dem))
         cases.append(ex.wall_case())
-        planners = ["ddrrt", "rrt", "goal_biased_rrt", "ompl_rrt", "ompl_rrtconnect"]
+        planners = ["ddrrt", "rrt", "goal_biased_rrt", "ompl_rrt", "ompl_rrtconnect",
+                    "ompl_syclop"]
         runs = args.runs or 3
         deadline = 2.0
     else:

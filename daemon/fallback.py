@@ -26,7 +26,8 @@ clear:
 
 If no loiter circle is clear, a climb by `climb_m` over the best centres is tried (the
 circle at the higher altitude must be free in the layer there: above the map's airspace is
-not free); if that fails too, RTL. With `FallbackKind.CLIMB` the climb is tried first,
+not free; the transit is checked flat at the aircraft's altitude, as the climb may not have
+begun on the way); if that fails too, RTL. With `FallbackKind.CLIMB` the climb is tried first,
 with RTL only RTL. Pure given its inputs; vectorised with numpy.
 """
 
@@ -177,7 +178,8 @@ class LoiterChecker:
         r = min(radii)
         if dist > 1.0:
             u = d / dist
-            entry = np.array([circle.x_m + u[0] * r, circle.y_m + u[1] * r, circle.alt_amsl_m])
+            # flat at the aircraft's altitude: a climb may not have begun on the way there
+            entry = np.array([circle.x_m + u[0] * r, circle.y_m + u[1] * r, p[2]])
             if abs(dist - r) > 1.0:
                 start = self._first_free(p, entry)
                 if start is None:
@@ -267,7 +269,7 @@ def choose_fallback(kind: FallbackKind, checker: LoiterChecker, *,
         for label, cx, cy in centres:
             for f in RADIUS_FACTORS:
                 circle = LoiterCircle(cx, cy, alt + dz, f * r_flown)
-                why = checker.circle_clear(circle, (x, y, alt + dz), r_flown)
+                why = checker.circle_clear(circle, (x, y, alt), r_flown)
                 if why is None:
                     return FallbackPlan(choice, circle, f"{choice.value} {label}, r "
                                         f"{circle.radius_m:.0f} m at {alt + dz:.0f} m: clear",

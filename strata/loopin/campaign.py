@@ -237,7 +237,7 @@ def _client(workers: int, scheduler: str | None) -> tuple[Any, Any]:
         return Client(scheduler, timeout="10s"), None
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            host="127.0.0.1", dashboard_address="127.0.0.1:0", scheduler_port=0,
-                           silence_logs=40)
+                           silence_logs=50)
     return Client(cluster), cluster
 
 

@@ -592,10 +592,11 @@ def prepare(sc: LoopinScenario, out: Path) -> Prepared:
     sitl["start"] = {"alt_amsl_m": pos[0][2], "heading_deg": heading,
                      "airspeed_mps": r.airspeed_mps, "mode": "AUTO"}
     sitl["mission"] = {"file": str((out / "mission.plan").resolve())}
-    # the map knows the terrain; the daemon would turn every terrain ray hit into an
-    # obstacle box (obstacle_id 0 is not filtered), so terrain contacts are off by default
+    # terrain ray hits are on: the daemon drops the ones its map explains and merges the
+    # rest into a few prisms (daemon/obstacles.py); `[sensors] terrain_contacts = false`
+    # turns them off
     sensors = dict(sitl.get("sensors", {}))
-    sensors.setdefault("terrain_contacts", False)
+    sensors.setdefault("terrain_contacts", True)
     sitl["sensors"] = sensors
     g = dict(sitl.get("guidance", {}))
     g.setdefault("airspeed_cruise_mps", r.airspeed_mps)

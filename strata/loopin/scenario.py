@@ -45,7 +45,8 @@ SUPERVISOR_KEYS = {"fallback": str, "climb_m": float, "r_safe_m": float,
                    "threat_timeout_s": float, "sdr_timeout_s": float,
                    "reroute_timeout_s": float, "layer_change_timeout_s": float,
                    "upload_timeout_s": float, "resume_timeout_s": float,
-                   "fallback_hold_s": float, "planner_budget_s": float}
+                   "fallback_hold_s": float, "planner_budget_s": float,
+                   "progress_timeout_s": float, "no_map_planning": bool}
 FAULT_KEYS = ("drop_p", "duplicate_p", "reorder_p", "delay_s", "jitter_s")
 APPROACHES = ("head_on", "crossing", "overtaking")
 
@@ -217,7 +218,11 @@ def _daemon(path: Path, t: dict[str, Any]) -> tuple[dict[str, Any], dict[str, fl
     for k, typ in SUPERVISOR_KEYS.items():
         if k not in t:
             continue
-        if typ is str:
+        if typ is bool:
+            if not isinstance(t[k], bool):
+                raise _err(path, f"daemon.{k}", f"must be true or false, got {t[k]!r}")
+            sup[k] = t[k]
+        elif typ is str:
             if t[k] not in ("loiter", "climb", "rtl"):
                 raise _err(path, f"daemon.{k}", f"must be loiter, climb or rtl, got {t[k]!r}")
             sup[k] = t[k]

@@ -51,6 +51,7 @@ from daemon.obstacles import (
     accounted_mask,
     nearest_layer,
 )
+from daemon.planner_adapter import PLAN_ALT_TOL_M
 from daemon.sdnotify import Notifier
 from daemon.telemetry import TelemetryModel
 from strata.errors import UserError
@@ -246,6 +247,9 @@ class Daemon:
         self._progress_best_s = 0.0
         self._last_accept_s = -math.inf
         self._promise_until_s = -math.inf  # the last revision's own time to progress
+        # in-layer revisions (continuations, reroutes) accepted since the last progress
+        # toward the goal or the last layer change: the escalation count
+        self.inlayer_revisions = 0
         # where the autopilot's current leg starts after a revision restarted it (ArduPlane
         # sets the leg's origin to the aircraft's position on a change of current item)
         self._leg_origin: tuple[int, tuple[float, float, float]] | None = None
@@ -454,6 +458,10 @@ class Daemon:
                 if pose is not None and cur is not None:
                     self._leg_origin = (cur, (pose.x_m, pose.y_m, pose.alt_amsl_m))
             if rep.result is UploadResult.ACCEPTED and d is not None:
+                pose = self._pose()
+                level = pose is None or not d.waypoints or \
+                    abs(pose.alt_amsl_m - d.waypoints[0][2]) <= PLAN_ALT_TOL_M
+                self.inlayer_revisions = count_inlayer(self.inlayer_revisions, d.kind, level)
                 # hysteresis: the contacts this revision was planned around are judged
                 # against their prisms from now on, not the clearance sphere
                 self._accounted = self._plan_keys.get(d.plan_id, frozenset()) | \
@@ -582,6 +590,7 @@ class Daemon:
             self._progress_best_m, self._progress_best_s = d, now
         elif d < self._progress_best_m - PROGRESS_M:
             self._progress_best_m, self._progress_best_s = d, now
+            self.inlayer_revisions = 0
         limit = self.cfg.supervisor.progress_timeout_s
         if not self.state.gave_up and self._last_accept_s >= self._progress_best_s and \
                 now - self._progress_best_s > limit and now > self._promise_until_s:
@@ -668,7 +677,9 @@ class Daemon:
             intruders=tuple(((t.x_m, t.y_m, t.alt_amsl_m), (t.vx_mps, t.vy_mps, t.vz_mps))
                             for t in tracks), reason=reason, prisms=field.prisms,
             loiter=None if loiter is None else (loiter.x_m, loiter.y_m, loiter.alt_amsl_m,
-                                                loiter.radius_m))
+                                                loiter.radius_m),
+            prefer_layer_change=escalate(self.inlayer_revisions,
+                                         self.cfg.supervisor.layer_change_after))
 
     # -- commands --------------------------------------------------------------------------
     def _start_revision(self, d: sv.PlannerDecision) -> None:
@@ -830,6 +841,23 @@ class Daemon:
                                 dict(self._uploads), self._commands, len(self.state.held),
                                 self.telemetry.rejected_total(),
                                 getattr(getattr(self, "_worker", None), "runs", 0))
+
+
+def count_inlayer(count: int, kind: sv.DecisionKind, level: bool = True) -> int:
+    """The escalation count after an accepted revision of `kind`: one more for an in-layer
+    one (continuation, reroute) flown `level` (not while climbing to the waypoint's
+    altitude: those follow a layer change), back to 0 after a layer change."""
+    if kind is sv.DecisionKind.LAYER_CHANGE:
+        return 0
+    if level and kind in (sv.DecisionKind.CONTINUATION, sv.DecisionKind.REROUTE):
+        return count + 1
+    return count
+
+
+def escalate(inlayer_revisions: int, layer_change_after: int) -> bool:
+    """Ask for a layer change first: `layer_change_after` (> 0) in-layer revisions were
+    flown without progress toward the goal (B6 escalation, ours)."""
+    return layer_change_after > 0 and inlayer_revisions >= layer_change_after
 
 
 def _map_radius_m(sta_map: Any) -> float:

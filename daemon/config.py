@@ -64,6 +64,9 @@ class SupervisorSection:
     # without a map: plan on a local map of the sensed prisms (source V-3-6) instead of
     # falling back at the first threat
     no_map_planning: bool = False
+    # escalation (ours, B6): after this many in-layer revisions flown without PROGRESS_M of
+    # progress toward the goal, the next plan asks for a layer change first (0: never)
+    layer_change_after: int = 3
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,7 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "mavlink.mission_current_hz": (lambda v: 0 < v <= 100, "in (0, 100]"),
     "mavlink.connect": (lambda v: bool(v.strip()), "non-empty"),
     "supervisor.fallback": (lambda v: v in ("loiter", "climb", "rtl"), "loiter|climb|rtl"),
+    "supervisor.layer_change_after": (lambda v: v >= 0, ">= 0"),
     "supervisor.r_safe_m": (_positive, "> 0"),
     "supervisor.obstacle_clearance_m": (_positive, "> 0"),
     "supervisor.climb_m": (_positive, "> 0"),

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,12 @@ INTRUDER_MARGIN = 1.25  # checks of the flown polyline use r_safe × this (turns
 ESCAPE_OFFSETS = (2.0, 1.5, 2.5, 3.0)  # parallel-leg offsets tried, × r_safe
 ESCAPE_LEGS_M = (500.0, 1000.0, 1500.0, 2000.0, 3000.0, 4000.0)  # parallel-leg lengths tried
 ESCAPE_SAMPLE_M = 50.0  # spacing of the free-cell samples along a leg
+
+
+MAX_DETOUR_RATIO = 2.0  # in-layer path / route length above which a climb is compared
+DETOUR_SLACK_M = 1000.0  # ... plus this (a short leg's detour is always long in ratio)
+PRISM_TOP_PAD_M = 30.0  # a sensed prism reaches this far above its layer's ceiling
+PLAN_ALT_TOL_M = 5.0  # an aircraft this far off its current waypoint's altitude is climbing
 
 
 GRAVITY_MPS2 = 9.80665
@@ -99,6 +106,25 @@ def add_sensed(world: Any, obstacles: np.ndarray, prisms: Sequence[Any],
                       oz - OBSTACLE_BOX_HEIGHT_M, oz + OBSTACLE_BOX_HEIGHT_M, id=f"c{k}")
 
 
+def unknown_tops(sta_map: Any, prisms: Sequence[Any]) -> tuple[Any, ...]:
+    """The sensed prisms as the planner assumes them: each reaches at least PRISM_TOP_PAD_M
+    above the ceiling of the map layer holding its bottom. The detection sheet sees a band
+    around the aircraft's altitude, not an obstacle's top, and the map says nothing of it
+    (it is unmapped); a layer change over a sensed obstacle that only cleared the sensed
+    band flew 12 m from the hidden mesa's edge (`wall_layer_change`). A prism already
+    higher, or whose bottom is in no layer, is kept."""
+    from daemon.obstacles import ObstaclePrism
+
+    out = []
+    for pr in prisms:
+        la = sta_map.layer_of_altitude(pr.z_lo_m)
+        top = pr.z_hi_m if la is None else max(
+            pr.z_hi_m, float(sta_map.layers[la].z_hi_m) + PRISM_TOP_PAD_M)
+        out.append(pr if top == pr.z_hi_m else ObstaclePrism(pr.footprint, pr.z_lo_m, top,
+                                                             pr.n_points))
+    return tuple(out)
+
+
 def start_state(request: sv.PlanRequest, world: Any) -> tuple[float, float, float, float, str]:
     """(x_m, y_m, alt_amsl_m, course_rad, why) the DDRRT starts from: the aircraft itself
     when no loiter is flown and its position is free; during a loiter (the aircraft within
@@ -135,6 +161,29 @@ def start_state(request: sv.PlanRequest, world: Any) -> tuple[float, float, floa
                                         "free start found)")
 
 
+def planning_altitude(sta_map: Any, request: sv.PlanRequest) -> tuple[float, str]:
+    """(alt_amsl_m, note) to plan at: the aircraft's own altitude, unless it is climbing or
+    descending toward the waypoint it flies (more than PLAN_ALT_TOL_M off its altitude) and
+    that altitude is in a map layer — then the waypoint's. Planning flat at a transient
+    altitude in the middle of a layer change put the revised legs (and the rejoined route)
+    there, beside the top of the obstacle that forced the climb, and a start inside its
+    clearance made the next replans INVALID_START (`wall_layer_change`)."""
+    alt = float(request.position[2])
+    if not request.route:
+        return alt, ""
+    target = float(request.route[0][2])
+    if abs(target - alt) <= PLAN_ALT_TOL_M or sta_map.layer_of_altitude(target) is None:
+        return alt, ""
+    return target, f"; planned at the current waypoint's {target:.0f} m (aircraft at " \
+        f"{alt:.0f} m)"
+
+
+def route_length_m(position: sv.Waypoint, route: np.ndarray) -> float:
+    """Horizontal length of the polyline from `position` through the `route` waypoints, m."""
+    xy = np.vstack([np.asarray(position[:2], dtype=float)[None, :], route[:, :2]])
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+
+
 def rejoin_index(route: np.ndarray, obstacles: np.ndarray, clearance_m: float) -> int:
     """Index of the first route waypoint beyond every contact near the route (along-track,
     contacts within `clearance_m` of it) and at least `clearance_m` from all contacts; the
@@ -164,7 +213,8 @@ class DdrrtPort:
     """`PlannerPort` running `planning.ddrrt.DDRRT` on an `StaMap`."""
 
     def __init__(self, sta_map: Any, *, r_safe_m: float, obstacle_clearance_m: float = 100.0,
-                 layer: int | None = None, params: Any = None, seed: int = 0) -> None:
+                 layer: int | None = None, params: Any = None, seed: int = 0,
+                 max_detour_ratio: float | None = MAX_DETOUR_RATIO) -> None:
         from planning.collision import CollisionWorld
         from planning.ddrrt import DdrrtParams
         from planning.ddrrt.routing import RoutesRouter
@@ -183,6 +233,9 @@ class DdrrtPort:
         self._clearance_m = obstacle_clearance_m
         self._layer = layer
         self._seed = seed
+        # an in-layer path longer than this × the route's own length to the rejoin waypoint
+        # (+ DETOUR_SLACK_M) is compared with a layer change (None: never)
+        self.max_detour_ratio: float | None = max_detour_ratio
         self.last_result: Any = None
         self.last_start = ""
         self.attempts = 0
@@ -196,6 +249,11 @@ class DdrrtPort:
 
         m = self.sta_map
         pid = request.plan_id
+        alt_note = ""
+        if self._layer is None:
+            plan_alt, alt_note = planning_altitude(m, request)
+            if plan_alt != request.position[2]:
+                request = replace(request, position=(*request.position[:2], plan_alt))
         x, y, alt = request.position
         layer = self._layer if self._layer is not None else m.layer_of_altitude(alt)
         if layer is None:
@@ -225,7 +283,7 @@ class DdrrtPort:
                                       reason="no cell route to the rejoin waypoint")
         world = self._world_factory()
         if not self.sensed_in_map:
-            add_sensed(world, obstacles, request.prisms, self._clearance_m)
+            add_sensed(world, obstacles, unknown_tops(m, request.prisms), self._clearance_m)
         sx, sy, salt, scourse, self.last_start = start_state(request, world)
         world.set_intruders([Intruder(tuple(p), tuple(v), 0.0, self._r_safe_m, id=f"i{k}")
                              for k, (p, v) in enumerate(request.intruders)])
@@ -236,15 +294,46 @@ class DdrrtPort:
             start=AircraftState(sx, sy, salt, scourse, 0.0),
             goal_xy=(float(goal[0]), float(goal[1])), waypoints=route[:j + 1, :2],
             route_cells=routes[0], layer=layer)
+        in_layer_m = route_length_m(request.position, route[:j + 1])
+        result, escalated = None, ""
+        if request.prefer_layer_change and m.n_layers > 1:
+            # escalation (ours, docs/ddrrt.md): in-layer detours around this obstacle did not
+            # converge, so B6's layer change is asked for before another in-layer detour
+            lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 99
+                       ).solve_layer_change(problem, stop)
+            if lc.status is PlanStatus.EXACT:
+                result, escalated = lc, ", layer change first (in-layer detours did not " \
+                    "converge)"
+        attempt = 0
         # the DDRRT is randomised: when an attempt ends without a path and budget remains,
         # try again with the next seed (anytime use of the same stop condition)
-        for attempt in range(MAX_ATTEMPTS):
+        while result is None and attempt < MAX_ATTEMPTS:
             planner = DDRRT(m, world, self._params,
                             seed=self._seed + MAX_ATTEMPTS * pid + attempt)
-            result = planner.solve(problem, stop)
-            if result.status is PlanStatus.EXACT or stop():
-                break
-        self.attempts = attempt + 1
+            res = planner.solve(problem, stop)
+            attempt += 1
+            if res.status is PlanStatus.EXACT or stop() or attempt == MAX_ATTEMPTS:
+                result = res
+        assert result is not None
+        if self.max_detour_ratio is not None and m.n_layers > 1 and not escalated and \
+                result.status is PlanStatus.EXACT and result.path is not None and \
+                result.layer_change is None:
+            # B6 as a cost comparison (ours): an in-layer way round (as flown: thinned) much
+            # longer than the route is compared with climbing over; the shorter one is kept
+            flown_m = route_length_m(request.position, np.asarray(
+                thin_path(result.path.poses[:, :3], world), dtype=float).reshape(-1, 3))
+            if flown_m > self.max_detour_ratio * in_layer_m + DETOUR_SLACK_M:
+                lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 98
+                           ).solve_layer_change(problem, stop)
+                lc_m = math.inf if lc.status is not PlanStatus.EXACT or lc.path is None else \
+                    route_length_m(request.position, np.asarray(
+                        thin_path(lc.path.poses[:, :3], world), dtype=float).reshape(-1, 3))
+                if lc_m < flown_m:
+                    escalated = f", layer change ({lc_m:.0f} m) instead of an in-layer " \
+                        f"detour of {flown_m:.0f} m (> {self.max_detour_ratio:g} × " \
+                        f"{in_layer_m:.0f} m + {DETOUR_SLACK_M:.0f} m)"
+                    result = lc
+        self.attempts = max(attempt, 1)
         self.last_result = result
         for ev in result.events:
             phase = {EventKind.ENTER_SDR: sv.Phase.SDR, EventKind.REROUTE: sv.Phase.REROUTE,
@@ -276,7 +365,8 @@ class DdrrtPort:
         if why:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason=why,
                                       tree_edges=edges, samples=result.samples)
-        kind = (sv.DecisionKind.LAYER_CHANGE if EventKind.LAYER_CHANGE in kinds else
+        kind = (sv.DecisionKind.LAYER_CHANGE if EventKind.LAYER_CHANGE in kinds
+                or result.layer_change is not None else
                 sv.DecisionKind.REROUTE if EventKind.REROUTE in kinds else
                 sv.DecisionKind.CONTINUATION)
         rest_alt, note = None, ""
@@ -285,7 +375,8 @@ class DdrrtPort:
         return sv.PlannerDecision(pid, kind, waypoints=waypoints, rejoin_index=j,
                                   replace_current=True,
                                   reason=f"DDRRT exact after {result.samples} samples, "
-                                  f"{len(waypoints)} waypoints, rejoin route[{j}]{note}",
+                                  f"{len(waypoints)} waypoints, rejoin route[{j}]{note}"
+                                  f"{escalated}{alt_note}",
                                   tree_edges=edges, samples=result.samples,
                                   rest_alt_amsl_m=rest_alt)
 

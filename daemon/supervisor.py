@@ -89,6 +89,9 @@ class PlanRequest:
     # the loiter circle being flown (x_m, y_m, alt_amsl_m, radius_m; clockwise) during a
     # fallback: the planner starts from a free point ahead on it, with its tangent heading
     loiter: tuple[float, float, float, float] | None = None
+    # escalation (ours): this many in-layer revisions were flown without progress toward the
+    # goal, so the planner asks for B6's layer change before another in-layer detour
+    prefer_layer_change: bool = False
 
 
 @dataclass(frozen=True)

@@ -918,9 +918,10 @@ class DDRRT:
         return False, None
 
     # ------------------------------------------------------------------ the public call
-    def solve(self, problem: PlanProblem, stop: StopCondition = never_stop,
-              clock: Callable[[], float] | None = None) -> PlanResult:
-        """Plan from `problem.start` toward `problem.goal_xy` (see the module docstring)."""
+    def _begin(self, problem: PlanProblem, clock: Callable[[], float] | None
+               ) -> tuple[_Run, PlanResult | None]:
+        """A fresh run rooted at `problem.start`; with a terminal result when the start or
+        the goal is not free."""
         p = self.params
         s = problem.start
         forest = Forest(max(256, 2 * p.total_samples + 8))
@@ -936,9 +937,34 @@ class DDRRT:
         if p.use_sdr and (self.sta_map is None or not run.route):
             raise ValueError("SDR needs a map and a route (or set use_sdr=False)")
         if not self._point_free(run, np.array([s.x_m, s.y_m]), s.t_s):
-            return self._result(run, PlanStatus.INVALID_START, None, clock)
+            return run, self._result(run, PlanStatus.INVALID_START, None, clock)
         if not self._point_free(run, np.asarray(problem.goal_xy, float), s.t_s):
-            return self._result(run, PlanStatus.INVALID_GOAL, None, clock)
+            return run, self._result(run, PlanStatus.INVALID_GOAL, None, clock)
+        return run, None
+
+    def solve_layer_change(self, problem: PlanProblem, stop: StopCondition = never_stop,
+                           clock: Callable[[], float] | None = None) -> PlanResult:
+        """B6's layer change asked for at once (ours: the daemon's escalation when in-layer
+        detours around one obstacle do not converge, `docs/ddrrt.md`): a flyable climb or
+        descent from `problem.start` itself (`routing.layer_changes`, the 3-D chords checked
+        in the world), then the DDRRT on the new layer to the goal. `LAYER_CHANGE` (no path)
+        when the new layer's plan did not reach the goal, `NO_SOLUTION` when no layer change
+        from the start is flyable; never an in-layer path."""
+        run, early = self._begin(problem, clock)
+        if early is not None:
+            return early
+        res = self._layer_or_nothing(run, problem, stop, clock)
+        if res is not None:
+            return res
+        return self._no_solution(run, clock)
+
+    def solve(self, problem: PlanProblem, stop: StopCondition = never_stop,
+              clock: Callable[[], float] | None = None) -> PlanResult:
+        """Plan from `problem.start` toward `problem.goal_xy` (see the module docstring)."""
+        p = self.params
+        run, early = self._begin(problem, clock)
+        if early is not None:
+            return early
         if self._after_new_node(run, 0, problem):
             return self._result(run, PlanStatus.EXACT, 0, clock)
         while run.samples < p.total_samples:

@@ -1,0 +1,163 @@
+"""The wall scenario's fixes (issue 6 check "a layer fully blocked ahead → climb to another
+layer", S2-W): B6's layer change asked for at once (`DDRRT.solve_layer_change`), the
+daemon's escalation after in-layer revisions that make no progress, the detour bound of
+`DdrrtPort` (B6 as a cost comparison), and planning at the current waypoint's altitude
+while the aircraft climbs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from daemon import supervisor as sv
+from daemon.app import count_inlayer, escalate
+from daemon.config import DaemonConfig, parse
+from daemon.obstacles import ObstacleField
+from daemon.planner_adapter import DdrrtPort, ddrrt_params, planning_altitude
+from strata.errors import UserError
+
+R_MAP = 15.0
+CLEARANCE = 100.0
+
+
+def _map(layers: int = 2):
+    from sta_maps.builder import build_from_polygons
+    from sta_maps.terrain import Frame
+
+    spec = [(550.0, 750.0, None), (750.0, 950.0, None)][:layers]
+    return build_from_polygons((-4000.0, -4000.0, 4000.0, 4000.0), spec, R_MAP,
+                               Frame.at(36.5, -84.2))
+
+
+def _wall_points(x0: float, x1: float, y: float, z0: float, z1: float) -> np.ndarray:
+    """Contact points on a sensed wall along y = `y` from x0 to x1, every 25 m, z0..z1."""
+    xs = np.arange(x0, x1 + 1e-9, 25.0)
+    zs = np.arange(z0, z1 + 1e-9, 20.0)
+    gx, gz = np.meshgrid(xs, zs)
+    return np.column_stack([gx.ravel(), np.full(gx.size, y), gz.ravel()])
+
+
+def _request(field: ObstacleField, *, prefer: bool = False, alt: float = 700.0,
+             route_alt: float = 700.0) -> sv.PlanRequest:
+    route = tuple((0.0, float(y), route_alt) for y in (-1000.0, 0.0, 1000.0, 2000.0))
+    return sv.PlanRequest(plan_id=1, now_s=0.0, position=(0.0, -2000.0, alt),
+                          velocity_mps=(0.0, 30.0, 0.0), course_rad=np.pi / 2,
+                          airspeed_mps=30.0, current_seq=1, route=route,
+                          obstacles=tuple(map(tuple, field.points.tolist())), intruders=(),
+                          prisms=field.prisms, prefer_layer_change=prefer)
+
+
+def _field(m, pts: np.ndarray) -> ObstacleField:
+    return ObstacleField.build(pts, sta_map=m, layer=0, grow_m=CLEARANCE - R_MAP)
+
+
+def _never() -> bool:
+    return False
+
+
+def _port(m, **kw) -> DdrrtPort:
+    return DdrrtPort(m, r_safe_m=463.0, obstacle_clearance_m=CLEARANCE,
+                     params=ddrrt_params(30.0, 40.0), **kw)
+
+
+def test_solve_layer_change_climbs_over_a_wall_from_the_start_and_needs_a_layer() -> None:
+    from planning.collision import CollisionWorld
+    from planning.ddrrt import DDRRT, AircraftState, PlanProblem
+    from planning.protocols import PlanStatus
+
+    for layers in (2, 1):
+        m = _map(layers)
+        world = CollisionWorld.from_map(m)
+        world.add_box(-4000.0, -50.0, 4000.0, 50.0, 550.0, 760.0, id="wall")  # whole width
+        cell = int(m.locate(np.array([[0.0, -2000.0]]), 0)[0])
+        problem = PlanProblem(start=AircraftState(0.0, -2000.0, 700.0, np.pi / 2, 0.0),
+                              goal_xy=(0.0, 2000.0), waypoints=np.array([[0.0, 2000.0]]),
+                              route_cells=(cell,), layer=0)
+        res = DDRRT(m, world, ddrrt_params(30.0, 40.0), seed=3).solve_layer_change(problem)
+        if layers == 1:
+            assert res.status is PlanStatus.NO_SOLUTION and res.layer_change is None
+            continue
+        assert res.status is PlanStatus.EXACT
+        lc = res.layer_change
+        assert lc is not None and (lc.from_layer, lc.to_layer) == (0, 1)
+        assert lc.start_xyz[:2] == pytest.approx((0.0, -2000.0))  # from the start itself
+        xyz = res.path.poses[:, :3]
+        assert np.hypot(xyz[-1, 0] - 0.0, xyz[-1, 1] - 2000.0) < 100.0
+        assert bool(np.all(world.segments_free(xyz[:-1], xyz[1:])))
+        assert float(xyz[-1, 2]) == pytest.approx(850.0)
+
+
+def test_a_preferred_layer_change_climbs_where_an_in_layer_detour_exists() -> None:
+    m = _map()
+    field = _field(m, _wall_points(-200.0, 200.0, 0.0, 560.0, 740.0))  # a short wall
+    port = _port(m, max_detour_ratio=None)
+    d = port.plan(_request(field), _never, lambda _p: None)
+    assert d.kind in (sv.DecisionKind.CONTINUATION, sv.DecisionKind.REROUTE)
+    assert all(abs(z - 700.0) < 1.0 for _x, _y, z in d.waypoints)
+    phases: list[sv.Phase] = []
+    d = port.plan(_request(field, prefer=True), _never, phases.append)
+    assert d.kind is sv.DecisionKind.LAYER_CHANGE, d.reason
+    assert "layer change first" in d.reason
+    assert sv.Phase.LAYER_CHANGE in phases
+    assert d.waypoints[-1][2] == pytest.approx(850.0)
+
+
+def test_an_in_layer_detour_much_longer_than_the_route_is_compared_with_a_climb() -> None:
+    m = _map()
+    # a sensed wall across the layer but for a gap at its east end (x > 2500 m)
+    field = _field(m, _wall_points(-4000.0, 2500.0, 0.0, 560.0, 740.0))
+    free = _port(m, max_detour_ratio=None).plan(_request(field), _never, lambda _p: None)
+    assert free.kind in (sv.DecisionKind.CONTINUATION, sv.DecisionKind.REROUTE), free.reason
+    assert max(x for x, _y, _z in free.waypoints) > 2000.0  # round the east end
+    d = _port(m, max_detour_ratio=1.2).plan(_request(field), _never, lambda _p: None)
+    assert d.kind is sv.DecisionKind.LAYER_CHANGE, d.reason
+    assert "instead of an in-layer detour" in d.reason
+
+
+def test_a_climbing_aircraft_is_planned_at_its_waypoint_altitude() -> None:
+    m = _map()
+    field = _field(m, np.zeros((0, 3)))
+    climbing = _request(field, alt=800.0, route_alt=850.0)
+    assert planning_altitude(m, climbing)[0] == 850.0
+    assert planning_altitude(m, _request(field, alt=702.0))[0] == 702.0  # level: its own
+    assert planning_altitude(m, _request(field, alt=800.0, route_alt=2000.0))[0] == 800.0
+    d = _port(m).plan(climbing, _never, lambda _p: None)
+    assert d.waypoints and all(z == pytest.approx(850.0) for _x, _y, z in d.waypoints)
+    assert "planned at the current waypoint's 850 m" in d.reason
+
+
+def test_escalation_counts_in_layer_revisions_and_resets_on_a_layer_change() -> None:
+    n = 0
+    for kind in (sv.DecisionKind.CONTINUATION, sv.DecisionKind.REROUTE,
+                 sv.DecisionKind.CONTINUATION):
+        assert not escalate(n, 3)
+        n = count_inlayer(n, kind)
+    assert n == 3 and escalate(n, 3) and not escalate(n, 0)
+    assert count_inlayer(n, sv.DecisionKind.LAYER_CHANGE) == 0
+    assert count_inlayer(n, sv.DecisionKind.NO_SOLUTION) == 3
+    assert DaemonConfig().supervisor.layer_change_after == 3
+    assert parse("[supervisor]\nlayer_change_after = 0\n").supervisor.layer_change_after == 0
+    with pytest.raises(UserError, match="layer_change_after"):
+        parse("[supervisor]\nlayer_change_after = -1\n")
+    assert shapely is not None
+
+
+def test_a_climb_does_not_count_and_sensed_tops_reach_above_the_layer_ceiling() -> None:
+    from daemon.obstacles import ObstaclePrism
+    from daemon.planner_adapter import PRISM_TOP_PAD_M, unknown_tops
+
+    assert count_inlayer(2, sv.DecisionKind.CONTINUATION, level=False) == 2
+    m = _map()
+    box = shapely.box(0.0, 0.0, 100.0, 100.0)
+    low = ObstaclePrism(box, 700.0, 760.0, 10)  # bottom in layer 0 (550–750)
+    high = ObstaclePrism(box, 760.0, 1000.0, 5)  # already above layer 1 (750–950): kept
+    above = ObstaclePrism(box, 2000.0, 2050.0, 1)  # in no layer: kept
+    out = unknown_tops(m, (low, high, above))
+    assert out[0].z_hi_m == pytest.approx(750.0 + PRISM_TOP_PAD_M)
+    assert (out[0].z_lo_m, out[0].n_points) == (700.0, 10)
+    assert out[1] is high and out[2] is above
+    # in the port's world a climb over the sensed band (to 770 m) is now blocked
+    field = _field(m, _wall_points(-4000.0, 4000.0, 0.0, 700.0, 730.0))
+    assert all(pr.z_hi_m < 770.0 for pr in field.prisms)
+    assert all(pr.z_hi_m >= 780.0 for pr in unknown_tops(m, field.prisms))

@@ -48,7 +48,9 @@ ESCAPE_SAMPLE_M = 50.0  # spacing of the free-cell samples along a leg
 MAX_DETOUR_RATIO = 2.0  # in-layer path / route length above which a climb is compared
 DETOUR_SLACK_M = 1000.0  # ... plus this (a short leg's detour is always long in ratio)
 PRISM_TOP_PAD_M = 30.0  # a sensed prism reaches this far above its layer's ceiling
-PLAN_ALT_TOL_M = 5.0  # an aircraft this far off its current waypoint's altitude is climbing
+PLAN_ALT_TOL_M = 5.0
+CLIMB_SAMPLE_M = 50.0  # spacing of a climbing path's samples before thinning
+DEG = math.pi / 180.0  # an aircraft this far off its current waypoint's altitude is climbing
 
 
 GRAVITY_MPS2 = 9.80665
@@ -178,6 +180,27 @@ def planning_altitude(sta_map: Any, request: sv.PlanRequest) -> tuple[float, str
         f"{alt:.0f} m)"
 
 
+def climb_free(position: sv.Waypoint, waypoints: Sequence[sv.Waypoint], world: Any,
+               max_fpa_rad: float) -> bool:
+    """The legs from `position` through `waypoints` flown with the altitude moving toward
+    each waypoint's at no more than `max_fpa_rad` (the aircraft's real climb, not the
+    straight chord) are free in `world`."""
+    if not waypoints:
+        return True
+    pts = [np.asarray(position, dtype=float)]
+    for wp in waypoints:
+        a, b = pts[-1], np.asarray(wp, dtype=float)
+        horiz = float(np.linalg.norm(b[:2] - a[:2]))
+        n = max(2, math.ceil(horiz / CLIMB_SAMPLE_M) + 1)
+        f = np.linspace(0.0, 1.0, n)[1:]
+        dz = np.clip(b[2] - a[2], -math.tan(max_fpa_rad) * horiz * f,
+                     math.tan(max_fpa_rad) * horiz * f)
+        seg = np.column_stack([a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + dz])
+        pts.extend(seg)
+    xyz = np.asarray(pts)
+    return bool(np.all(world.segments_free(xyz[:-1], xyz[1:])))
+
+
 def route_length_m(position: sv.Waypoint, route: np.ndarray) -> float:
     """Horizontal length of the polyline from `position` through the `route` waypoints, m."""
     xy = np.vstack([np.asarray(position[:2], dtype=float)[None, :], route[:, :2]])
@@ -242,7 +265,8 @@ class DdrrtPort:
         self.sensed_in_map = False  # NoMapPort: the sensed prisms are the map's obstacles
 
     def plan(self, request: sv.PlanRequest, stop: Any,
-             progress: Callable[[sv.Phase], None]) -> sv.PlannerDecision:
+             progress: Callable[[sv.Phase], None], *,
+             own_altitude: bool = False) -> sv.PlannerDecision:
         from planning.collision import Intruder
         from planning.ddrrt import DDRRT, AircraftState, EventKind, PlanProblem
         from planning.protocols import PlanStatus
@@ -250,7 +274,8 @@ class DdrrtPort:
         m = self.sta_map
         pid = request.plan_id
         alt_note = ""
-        if self._layer is None:
+        actual = request.position
+        if self._layer is None and not own_altitude:
             plan_alt, alt_note = planning_altitude(m, request)
             if plan_alt != request.position[2]:
                 request = replace(request, position=(*request.position[:2], plan_alt))
@@ -295,6 +320,7 @@ class DdrrtPort:
             goal_xy=(float(goal[0]), float(goal[1])), waypoints=route[:j + 1, :2],
             route_cells=routes[0], layer=layer)
         in_layer_m = route_length_m(request.position, route[:j + 1])
+        fpa = float(self._params.max_flight_path_angle_rad)
         result, escalated = None, ""
         if request.prefer_layer_change and m.n_layers > 1:
             # escalation (ours, docs/ddrrt.md): in-layer detours around this obstacle did not
@@ -321,13 +347,13 @@ class DdrrtPort:
             # B6 as a cost comparison (ours): an in-layer way round (as flown: thinned) much
             # longer than the route is compared with climbing over; the shorter one is kept
             flown_m = route_length_m(request.position, np.asarray(
-                thin_path(result.path.poses[:, :3], world), dtype=float).reshape(-1, 3))
+                thin_path(path_points(result.path), world, fpa), dtype=float).reshape(-1, 3))
             if flown_m > self.max_detour_ratio * in_layer_m + DETOUR_SLACK_M:
                 lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 98
                            ).solve_layer_change(problem, stop)
                 lc_m = math.inf if lc.status is not PlanStatus.EXACT or lc.path is None else \
                     route_length_m(request.position, np.asarray(
-                        thin_path(lc.path.poses[:, :3], world), dtype=float).reshape(-1, 3))
+                        thin_path(path_points(lc.path), world, fpa), dtype=float).reshape(-1, 3))
                 if lc_m < flown_m:
                     escalated = f", layer change ({lc_m:.0f} m) instead of an in-layer " \
                         f"detour of {flown_m:.0f} m (> {self.max_detour_ratio:g} × " \
@@ -347,7 +373,7 @@ class DdrrtPort:
             why = f"DDRRT {result.status.value} after {result.samples} samples " \
                   f"({self.attempts} attempt(s))"
         else:
-            waypoints = thin_path(result.path.poses[:, :3], world)
+            waypoints = thin_path(path_points(result.path), world, fpa)
             if request.intruders and not intruders_clear(
                     np.array([request.position, *waypoints, route[j]], dtype=float),
                     request.intruders, request.airspeed_mps, self._r_safe_m * INTRUDER_MARGIN):
@@ -369,6 +395,11 @@ class DdrrtPort:
                 or result.layer_change is not None else
                 sv.DecisionKind.REROUTE if EventKind.REROUTE in kinds else
                 sv.DecisionKind.CONTINUATION)
+        if alt_note and not climb_free(actual, waypoints, world, fpa):
+            # the aircraft, climbing at γ_max from where it is, would not clear the world
+            # on the revised legs: plan at its own altitude instead
+            return self.plan(replace(request, position=actual), stop, progress,
+                             own_altitude=True)
         rest_alt, note = None, ""
         if kind is sv.DecisionKind.LAYER_CHANGE and waypoints:
             rest_alt, note = rest_altitude(waypoints[-1], route[j:], world)
@@ -530,9 +561,22 @@ def intruder_escape(request: sv.PlanRequest, route: np.ndarray, sta_map: Any, la
     return None
 
 
-def thin_path(xyz: np.ndarray, world: Any | None = None) -> tuple[sv.Waypoint, ...]:
+def path_points(path: Any) -> np.ndarray:
+    """(N, 3) points to thin a DDRRT path into waypoints: its node poses, or for a path that
+    climbs or descends (a layer change) its arcs sampled every CLIMB_SAMPLE_M, so that the
+    thinned climb follows the planned one instead of a chord to the new layer."""
+    poses = np.asarray(path.poses)[:, :3]
+    if np.ptp(poses[:, 2]) <= 1.0:
+        return poses
+    return np.asarray(path.sample(CLIMB_SAMPLE_M))[:, :3]
+
+
+def thin_path(xyz: np.ndarray, world: Any | None = None,
+              max_fpa_rad: float | None = None) -> tuple[sv.Waypoint, ...]:
     """Mission waypoints along a planned path (the start dropped): greedy shortcuts, each
-    new straight leg checked with `world.segments_free` (all vertices when no world)."""
+    new straight leg checked with `world.segments_free` (all vertices when no world) and,
+    with `max_fpa_rad`, no steeper than that flight-path angle (plus 0.5°: a climb chord of
+    the planned arcs is a little steeper than the arcs)."""
     n = len(xyz)
     if n < 2:
         return ()
@@ -541,9 +585,13 @@ def thin_path(xyz: np.ndarray, world: Any | None = None) -> tuple[sv.Waypoint, .
     else:
         idx = []
         i = 0
+        tan_max = math.inf if max_fpa_rad is None else math.tan(max_fpa_rad + 0.5 * DEG)
         while i < n - 1:
             cand = np.arange(n - 1, i, -1)
             free = world.segments_free(np.repeat(xyz[i:i + 1], len(cand), axis=0), xyz[cand])
+            if max_fpa_rad is not None:
+                horiz = np.linalg.norm(xyz[cand, :2] - xyz[i, :2], axis=1)
+                free = free & (np.abs(xyz[cand, 2] - xyz[i, 2]) <= tan_max * horiz + 1.0)
             j = int(cand[np.argmax(free)]) if free.any() else i + 1
             idx.append(j)
             i = j

@@ -161,3 +161,34 @@ def test_a_climb_does_not_count_and_sensed_tops_reach_above_the_layer_ceiling() 
     field = _field(m, _wall_points(-4000.0, 4000.0, 0.0, 700.0, 730.0))
     assert all(pr.z_hi_m < 770.0 for pr in field.prisms)
     assert all(pr.z_hi_m >= 780.0 for pr in unknown_tops(m, field.prisms))
+
+
+def test_thinning_keeps_a_climb_no_steeper_than_the_flight_path_angle() -> None:
+    import math
+
+    from daemon.planner_adapter import climb_free, thin_path
+    from planning.collision import CollisionWorld
+
+    m = _map()
+    world = CollisionWorld.from_map(m)
+    # a climbing turn: 150 m over 1,200 m of arc (7.1°) on a 300 m circle, then level
+    s_m = np.linspace(0.0, 1200.0, 49)
+    a = s_m / 300.0
+    xyz = np.column_stack([300.0 * np.sin(a), 300.0 * (1.0 - np.cos(a)), 700.0 + 0.125 * s_m])
+    xyz = np.vstack([xyz, xyz[-1] + [[0.0, -300.0, 0.0]]])
+
+    def slopes(wps: tuple) -> np.ndarray:
+        p = np.vstack([xyz[:1], np.asarray(wps)])
+        return np.abs(np.diff(p[:, 2])) / np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)
+
+    chord = thin_path(xyz, world)
+    assert slopes(chord).max() > math.tan(math.radians(10.0))  # a chord steeper than 8°
+    kept = thin_path(xyz, world, math.radians(8.0))
+    assert len(kept) > len(chord)
+    assert slopes(kept).max() <= math.tan(math.radians(9.0))  # 8.5° and 1 m of slack
+    assert kept[-1] == pytest.approx(tuple(xyz[-1]))
+    # climbing at 8° from 700 m toward a waypoint at 850 m across a box 750–800 m high at
+    # 400–600 m: the straight chord clears it, the flown climb does not
+    world.add_box(-300.0, 400.0, 300.0, 600.0, 600.0, 800.0, id="mesa")
+    assert not climb_free((0.0, 0.0, 700.0), [(0.0, 3000.0, 850.0)], world, math.radians(8.0))
+    assert climb_free((0.0, 0.0, 700.0), [(0.0, 3000.0, 850.0)], world, math.radians(30.0))

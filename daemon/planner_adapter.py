@@ -328,8 +328,9 @@ class DdrrtPort:
             lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 99
                        ).solve_layer_change(problem, stop)
             if lc.status is PlanStatus.EXACT:
-                result, escalated = lc, ", layer change first (in-layer detours did not " \
-                    "converge)"
+                result, escalated = lc, ", layer change first (" + (
+                    "the climb from here does not clear the revised legs" if own_altitude
+                    else "in-layer detours did not converge") + ")"
         attempt = 0
         # the DDRRT is randomised: when an attempt ends without a path and budget remains,
         # try again with the next seed (anytime use of the same stop condition)
@@ -397,9 +398,11 @@ class DdrrtPort:
                 sv.DecisionKind.CONTINUATION)
         if alt_note and not climb_free(actual, waypoints, world, fpa):
             # the aircraft, climbing at γ_max from where it is, would not clear the world
-            # on the revised legs: plan at its own altitude instead
-            return self.plan(replace(request, position=actual), stop, progress,
-                             own_altitude=True)
+            # on the revised legs: plan from its own altitude, a flyable climb (layer
+            # change) first — an in-layer plan at a transient altitude would level off
+            # there, beside the top of the obstacle that forced the climb
+            return self.plan(replace(request, position=actual, prefer_layer_change=True),
+                             stop, progress, own_altitude=True)
         rest_alt, note = None, ""
         if kind is sv.DecisionKind.LAYER_CHANGE and waypoints:
             rest_alt, note = rest_altitude(waypoints[-1], route[j:], world)

@@ -6,6 +6,8 @@ while the aircraft climbs."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import shapely
@@ -25,7 +27,7 @@ def _map(layers: int = 2):
     from sta_maps.builder import build_from_polygons
     from sta_maps.terrain import Frame
 
-    spec = [(550.0, 750.0, None), (750.0, 950.0, None)][:layers]
+    spec = [(550.0, 750.0, None), (750.0, 950.0, None), (950.0, 1150.0, None)][:layers]
     return build_from_polygons((-4000.0, -4000.0, 4000.0, 4000.0), spec, R_MAP,
                                Frame.at(36.5, -84.2))
 
@@ -192,3 +194,20 @@ def test_thinning_keeps_a_climb_no_steeper_than_the_flight_path_angle() -> None:
     world.add_box(-300.0, 400.0, 300.0, 600.0, 600.0, 800.0, id="mesa")
     assert not climb_free((0.0, 0.0, 700.0), [(0.0, 3000.0, 850.0)], world, math.radians(8.0))
     assert climb_free((0.0, 0.0, 700.0), [(0.0, 3000.0, 850.0)], world, math.radians(30.0))
+
+
+def test_a_climb_that_cannot_clear_the_legs_replans_a_climb_not_a_level_detour() -> None:
+    m = _map(3)
+    # a sensed wall across the whole width below 740 m: its unknown top is taken at 780 m
+    field = _field(m, _wall_points(-4000.0, 4000.0, 0.0, 700.0, 740.0))
+    req = replace(_request(field, alt=760.0, route_alt=850.0), position=(0.0, -250.0, 760.0))
+    d = _port(m).plan(req, _never, lambda _p: None)
+    assert d.kind is sv.DecisionKind.LAYER_CHANGE, d.reason
+    assert "the climb from here does not clear" in d.reason
+    zs = [z for _x, _y, z in d.waypoints]
+    assert zs == sorted(zs) and zs[-1] == pytest.approx(1050.0)  # climbs on, never levels
+    # far enough back, the climb to the waypoint's 850 m clears the wall: planned there
+    far = replace(req, position=(0.0, -2000.0, 760.0))
+    d = _port(m).plan(far, _never, lambda _p: None)
+    assert "planned at the current waypoint's 850 m" in d.reason, d.reason
+    assert all(z == pytest.approx(850.0) for _x, _y, z in d.waypoints)

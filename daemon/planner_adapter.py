@@ -48,9 +48,9 @@ ESCAPE_SAMPLE_M = 50.0  # spacing of the free-cell samples along a leg
 MAX_DETOUR_RATIO = 2.0  # in-layer path / route length above which a climb is compared
 DETOUR_SLACK_M = 1000.0  # ... plus this (a short leg's detour is always long in ratio)
 PRISM_TOP_PAD_M = 30.0  # a sensed prism reaches this far above its layer's ceiling
-PLAN_ALT_TOL_M = 5.0
+PLAN_ALT_TOL_M = 5.0  # an aircraft this far off its current waypoint's altitude is climbing
 CLIMB_SAMPLE_M = 50.0  # spacing of a climbing path's samples before thinning
-DEG = math.pi / 180.0  # an aircraft this far off its current waypoint's altitude is climbing
+DEG = math.pi / 180.0
 
 
 GRAVITY_MPS2 = 9.80665
@@ -176,7 +176,15 @@ def planning_altitude(sta_map: Any, request: sv.PlanRequest) -> tuple[float, str
     target = float(request.route[0][2])
     if abs(target - alt) <= PLAN_ALT_TOL_M or sta_map.layer_of_altitude(target) is None:
         return alt, ""
-    return target, f"; planned at the current waypoint's {target:.0f} m (aircraft at " \
+    # a climb thinned into several waypoints: its end (where the altitude stops moving the
+    # same way), not the intermediate waypoint the aircraft flies now
+    sign = 1.0 if target > alt else -1.0
+    for wp in request.route[1:]:
+        z = float(wp[2])
+        if sign * (z - target) <= PLAN_ALT_TOL_M or sta_map.layer_of_altitude(z) is None:
+            break
+        target = z
+    return target, f"; planned at the current climb's {target:.0f} m (aircraft at " \
         f"{alt:.0f} m)"
 
 

@@ -124,9 +124,13 @@ def test_a_climbing_aircraft_is_planned_at_its_waypoint_altitude() -> None:
     assert planning_altitude(m, climbing)[0] == 850.0
     assert planning_altitude(m, _request(field, alt=702.0))[0] == 702.0  # level: its own
     assert planning_altitude(m, _request(field, alt=800.0, route_alt=2000.0))[0] == 800.0
+    # a climb thinned into waypoints: planned at its end, not at the next climb waypoint
+    steps = replace(climbing, route=((0.0, -1500.0, 820.0), (0.0, -1000.0, 870.0),
+                                     (0.0, 0.0, 900.0), (0.0, 1000.0, 900.0)))
+    assert planning_altitude(m, steps)[0] == 900.0
     d = _port(m).plan(climbing, _never, lambda _p: None)
     assert d.waypoints and all(z == pytest.approx(850.0) for _x, _y, z in d.waypoints)
-    assert "planned at the current waypoint's 850 m" in d.reason
+    assert "planned at the current climb's 850 m" in d.reason
 
 
 def test_escalation_counts_in_layer_revisions_and_resets_on_a_layer_change() -> None:
@@ -209,5 +213,5 @@ def test_a_climb_that_cannot_clear_the_legs_replans_a_climb_not_a_level_detour()
     # far enough back, the climb to the waypoint's 850 m clears the wall: planned there
     far = replace(req, position=(0.0, -2000.0, 760.0))
     d = _port(m).plan(far, _never, lambda _p: None)
-    assert "planned at the current waypoint's 850 m" in d.reason, d.reason
+    assert "planned at the current climb's 850 m" in d.reason, d.reason
     assert all(z == pytest.approx(850.0) for _x, _y, z in d.waypoints)

@@ -11,6 +11,12 @@ clear:
   current course (the aircraft is already on them), points back along the flown track
   (airspace the aircraft has just flown through), and the centres of the free cells the
   aircraft and its recent track are in (C_safe, the last safe cells);
+- explored airspace only: every point of a candidate circle, and of the transit to it, must
+  lie within `EXPLORED_FACTOR` × R of the recent flown track (current position included).
+  An obstacle the map does not know is only known where the sensors have looked; a free
+  cell's centre kilometres ahead can be inside the very obstacle that caused the fallback
+  (a `no_solution` loop-in flew a 2.5 km hidden dome's interior that way: the transit
+  crossed unsensed parts of it);
 - radii: the flown loiter radius R (≥ the minimum turn radius) and 1.5 R (a larger request
   is only kept when the circle at R around the same centre is clear as well: an autopilot
   that ignores the requested radius flies R);
@@ -50,6 +56,10 @@ INTRUDER_STEP_S = 2.0
 TRACK_CENTRES = 4  # centres back along the flown track, at k × R for k = 1..4
 CELL_CENTRES = 6
 RADIUS_FACTORS = (1.0, 1.5)
+# Explored airspace: a circle (and the transit to it) must stay within this many flown loiter
+# radii of the aircraft's recent track — airspace its sensors have swept. 2.6 keeps the
+# tangent circles at 1.5 R (whose far side is 2.5 R out) and refuses far cell centres.
+EXPLORED_FACTOR = 2.6
 
 
 class FallbackChoice(enum.Enum):
@@ -261,6 +271,11 @@ def choose_fallback(kind: FallbackKind, checker: LoiterChecker, *,
     x, y, alt = (float(v) for v in position)
     r_flown = max(loiter_radius_m, 1.1 * min_turn_radius_m)
     centres = candidate_centres((x, y), course_rad, track, r_flown, cell_centres)
+    tr = np.asarray(track, dtype=float)
+    flown = np.array([[x, y], [x, y]])
+    if tr.ndim == 2 and len(tr) and tr.shape[1] >= 2:
+        flown = np.vstack([tr[:, :2], flown])
+    explored_m = EXPLORED_FACTOR * r_flown
     stages = [(FallbackChoice.LOITER, 0.0), (FallbackChoice.CLIMB, climb_m)]
     if kind is FallbackKind.CLIMB:
         stages.reverse()
@@ -269,7 +284,9 @@ def choose_fallback(kind: FallbackKind, checker: LoiterChecker, *,
         for label, cx, cy in centres:
             for f in RADIUS_FACTORS:
                 circle = LoiterCircle(cx, cy, alt + dz, f * r_flown)
-                why = checker.circle_clear(circle, (x, y, alt), r_flown)
+                why = _unexplored(circle, (x, y), flown, explored_m)
+                if why is None:
+                    why = checker.circle_clear(circle, (x, y, alt), r_flown)
                 if why is None:
                     return FallbackPlan(choice, circle, f"{choice.value} {label}, r "
                                         f"{circle.radius_m:.0f} m at {alt + dz:.0f} m: clear",
@@ -278,6 +295,21 @@ def choose_fallback(kind: FallbackKind, checker: LoiterChecker, *,
                     reasons.append(f"{choice.value} here: {why}")
     return FallbackPlan(FallbackChoice.RTL, None, "no clear loiter or climb circle ("
                         + "; ".join(reasons) + "): RTL", checker.checked)
+
+
+def _unexplored(circle: LoiterCircle, position_xy: Sequence[float], flown_xy: np.ndarray,
+                explored_m: float) -> str | None:
+    """None if the circle and the straight transit to it stay within `explored_m` of the
+    flown track polyline `flown_xy` (M ≥ 2, 2); else why not."""
+    ring = circle.ring(n=32)[:, :2]
+    p = np.asarray(position_xy, dtype=float)[:2]
+    c = np.array([circle.x_m, circle.y_m])
+    transit = p + np.linspace(0.0, 1.0, 17)[:, None] * (c - p)
+    d = _points_to_polyline(np.vstack([ring, transit]), flown_xy)
+    worst = float(d.max())
+    if worst > explored_m:
+        return f"{worst:.0f} m from the flown track (explored airspace {explored_m:.0f} m)"
+    return None
 
 
 __all__ = ["FallbackChoice", "FallbackPlan", "LoiterChecker", "LoiterCircle",

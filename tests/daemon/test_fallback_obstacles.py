@@ -310,3 +310,24 @@ def test_accounted_boxes_are_judged_on_the_leg_the_autopilot_tracks() -> None:
     # a tracked leg that does enter the box still counts
     assert threat_reason(pos, [(-90.0, 2000.0, 700.0)], none, [], accounted_boxes=box,
                          leg_start=(-90.0, 0.0, 700.0), **kw) is not None
+
+
+def test_a_far_free_cell_centre_is_not_a_fallback_unexplored_airspace_is_not_safe() -> None:
+    """A `no_solution` loop-in chose a free cell's centre 5 km ahead, inside the hidden dome
+    that caused the fallback (only its near surface was sensed): the transit flew into it.
+    Circles must stay in the airspace around the flown track."""
+    m = _map()
+    rng = np.random.default_rng(2)
+    # contacts all round the aircraft within 800 m, nothing sensed beyond
+    xy = rng.uniform(-800.0, 800.0, (3000, 2))
+    pts = np.column_stack([xy, np.full(len(xy), 700.0)])
+    field = ObstacleField.build(pts, sta_map=m, layer=0, grow_m=CLEARANCE - R_MAP)
+    checker = LoiterChecker(_world(m, field), prisms=field.prisms, margin_m=R_MAP)
+    far = np.array([[0.0, 3000.0]])  # free in the map, clear of every sensed prism
+    assert checker.circle_clear(LoiterCircle(0.0, 3000.0, 700.0, 150.0), (0.0, 3000.0, 700.0),
+                                150.0) is None
+    kw = dict(position=(0.0, 0.0, 700.0), course_rad=math.pi / 2, track=TRACK[-5:],
+              loiter_radius_m=150.0, min_turn_radius_m=110.0, cell_centres=far)
+    plan = choose_fallback(sv.FallbackKind.LOITER, checker, climb_m=150.0, **kw)
+    assert plan.circle is None or math.hypot(plan.circle.x_m, plan.circle.y_m) < 600.0, plan
+    assert plan.choice is FallbackChoice.CLIMB  # boxed in at cruise: the climb circle here

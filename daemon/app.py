@@ -731,17 +731,22 @@ class Daemon:
         tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
         world = None
         cells = None
+        prisms = field.prisms
         if self._map is not None:
-            from daemon.planner_adapter import add_sensed
+            from daemon.planner_adapter import add_sensed, unknown_tops
+
+            prisms = unknown_tops(self._map, field.prisms)
             from planning.collision import CollisionWorld
 
             if self._fallback_world is None:
                 self._fallback_world = CollisionWorld.from_map(self._map)
             world = self._fallback_world
             world.clear_sensed()
-            add_sensed(world, field.points, field.prisms, self.cfg.supervisor.obstacle_clearance_m)
+            add_sensed(world, field.points, prisms, self.cfg.supervisor.obstacle_clearance_m)
             cells = _safe_cell_centres(self._map, pose, self.track)
-        checker = LoiterChecker(world, prisms=field.prisms, intruders=[
+        kind, climb_m = climbing_fallback(a.kind, a.climb_m, pose.alt_amsl_m,
+                                          self._route_local(), self._map)
+        checker = LoiterChecker(world, prisms=prisms, intruders=[
             ((t.x_m, t.y_m, t.alt_amsl_m), (t.vx_mps, t.vy_mps, t.vz_mps)) for t in tracks],
             r_safe_m=self.cfg.supervisor.r_safe_m, margin_m=self.margin_m)
         ac = self.cfg.aircraft
@@ -750,11 +755,11 @@ class Daemon:
 
         alt = pose.alt_amsl_m
         return choose_fallback(
-            a.kind, checker, position=(pose.x_m, pose.y_m, alt),
+            kind, checker, position=(pose.x_m, pose.y_m, alt),
             course_rad=math.atan2(pose.vy_mps, pose.vx_mps) if math.hypot(
                 pose.vx_mps, pose.vy_mps) > 1.0 else math.pi / 2 - pose.yaw_rad,
             track=np.array(self.track).reshape(-1, 3), loiter_radius_m=ac.loiter_radius_m,
-            min_turn_radius_m=turn_radius_m(v + 5.0, ac.max_bank_deg), climb_m=a.climb_m,
+            min_turn_radius_m=turn_radius_m(v + 5.0, ac.max_bank_deg), climb_m=climb_m,
             cell_centres=cells)
 
     def _fallback(self, a: sv.CommandFallback) -> None:
@@ -841,6 +846,22 @@ class Daemon:
                                 dict(self._uploads), self._commands, len(self.state.held),
                                 self.telemetry.rejected_total(),
                                 getattr(getattr(self, "_worker", None), "runs", 0))
+
+
+def climbing_fallback(kind: sv.FallbackKind, climb_m: float, alt_amsl_m: float,
+                      route: list[tuple[float, float, float]] | None, sta_map: Any
+                      ) -> tuple[sv.FallbackKind, float]:
+    """(kind, climb_m) of the fallback to fly. Mid-climb — the mission's current waypoint
+    more than PLAN_ALT_TOL_M above the aircraft, in a map layer (a layer change being
+    flown) — a loiter or climb fallback climbs to that altitude first: circling at the
+    transient altitude left the aircraft 9 m above the top of the mesa that forced the
+    climb (`wall_layer_change`). RTL, level flight or no map: as configured."""
+    if kind is sv.FallbackKind.RTL or not route or sta_map is None:
+        return kind, climb_m
+    target = float(route[0][2])
+    if target - alt_amsl_m > PLAN_ALT_TOL_M and sta_map.layer_of_altitude(target) is not None:
+        return sv.FallbackKind.CLIMB, target - alt_amsl_m
+    return kind, climb_m
 
 
 def count_inlayer(count: int, kind: sv.DecisionKind, level: bool = True) -> int:

@@ -13,7 +13,7 @@ import pytest
 import shapely
 
 from daemon import supervisor as sv
-from daemon.app import count_inlayer, escalate
+from daemon.app import climbing_fallback, count_inlayer, escalate
 from daemon.config import DaemonConfig, parse
 from daemon.obstacles import ObstacleField
 from daemon.planner_adapter import DdrrtPort, ddrrt_params, planning_altitude
@@ -215,3 +215,15 @@ def test_a_climb_that_cannot_clear_the_legs_replans_a_climb_not_a_level_detour()
     d = _port(m).plan(far, _never, lambda _p: None)
     assert "planned at the current climb's 850 m" in d.reason, d.reason
     assert all(z == pytest.approx(850.0) for _x, _y, z in d.waypoints)
+
+
+def test_a_fallback_during_a_climb_climbs_to_the_waypoint_altitude() -> None:
+    m = _map()
+    route = [(0.0, 1000.0, 850.0), (0.0, 2000.0, 850.0)]
+    loiter, climb = sv.FallbackKind.LOITER, sv.FallbackKind.CLIMB
+    assert climbing_fallback(loiter, 100.0, 790.0, route, m) == (climb, pytest.approx(60.0))
+    assert climbing_fallback(loiter, 100.0, 848.0, route, m) == (loiter, 100.0)  # level
+    assert climbing_fallback(sv.FallbackKind.RTL, 100.0, 790.0, route, m)[0] is \
+        sv.FallbackKind.RTL
+    assert climbing_fallback(loiter, 100.0, 790.0, route, None) == (loiter, 100.0)
+    assert climbing_fallback(loiter, 100.0, 790.0, [(0.0, 0.0, 5000.0)], m) == (loiter, 100.0)

@@ -274,7 +274,8 @@ class DdrrtPort:
 
     def plan(self, request: sv.PlanRequest, stop: Any,
              progress: Callable[[sv.Phase], None], *,
-             own_altitude: bool = False) -> sv.PlannerDecision:
+             own_altitude: bool = False, climb_to_m: float | None = None
+             ) -> sv.PlannerDecision:
         from planning.collision import Intruder
         from planning.ddrrt import DDRRT, AircraftState, EventKind, PlanProblem
         from planning.protocols import PlanStatus
@@ -333,8 +334,13 @@ class DdrrtPort:
         if request.prefer_layer_change and m.n_layers > 1:
             # escalation (ours, docs/ddrrt.md): in-layer detours around this obstacle did not
             # converge, so B6's layer change is asked for before another in-layer detour
-            lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 99
-                       ).solve_layer_change(problem, stop)
+            lc = None
+            if climb_to_m is not None:  # finish the climb in place first
+                lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 97
+                           ).solve_layer_change(problem, stop, to_alt_m=climb_to_m)
+            if lc is None or lc.status is not PlanStatus.EXACT:
+                lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 99
+                           ).solve_layer_change(problem, stop)
             if lc.status is PlanStatus.EXACT:
                 result, escalated = lc, ", layer change first (" + (
                     "the climb from here does not clear the revised legs" if own_altitude
@@ -410,7 +416,7 @@ class DdrrtPort:
             # change) first — an in-layer plan at a transient altitude would level off
             # there, beside the top of the obstacle that forced the climb
             return self.plan(replace(request, position=actual, prefer_layer_change=True),
-                             stop, progress, own_altitude=True)
+                             stop, progress, own_altitude=True, climb_to_m=alt)
         rest_alt, note = None, ""
         if kind is sv.DecisionKind.LAYER_CHANGE and waypoints:
             rest_alt, note = rest_altitude(waypoints[-1], route[j:], world)

@@ -298,6 +298,7 @@ class _Run:
     arc_cache: dict[tuple[int, int], tuple[float, float, float]] = field(default_factory=dict)
     arc_cache_hits: int = 0  # extensions answered by the arc cache (no query spent)
     planned_length_m: float = 0.0  # start → the problem's waypoints → goal polyline
+    climb_to_m: float | None = None  # solve_layer_change's target altitude, if any
     sdr_box: tuple[float, float, float, float, float, float] | None = None
     # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
 
@@ -943,16 +944,20 @@ class DDRRT:
         return run, None
 
     def solve_layer_change(self, problem: PlanProblem, stop: StopCondition = never_stop,
-                           clock: Callable[[], float] | None = None) -> PlanResult:
+                           clock: Callable[[], float] | None = None,
+                           to_alt_m: float | None = None) -> PlanResult:
         """B6's layer change asked for at once (ours: the daemon's escalation when in-layer
         detours around one obstacle do not converge, `docs/ddrrt.md`): a flyable climb or
         descent from `problem.start` itself (`routing.layer_changes`, the 3-D chords checked
         in the world), then the DDRRT on the new layer to the goal. `LAYER_CHANGE` (no path)
         when the new layer's plan did not reach the goal, `NO_SOLUTION` when no layer change
-        from the start is flyable; never an in-layer path."""
+        from the start is flyable; never a level in-layer path. `to_alt_m`: climb or
+        descend to that altitude (in the layer holding it, perhaps the start's own) instead of
+        the nearest other layer's mid altitude."""
         run, early = self._begin(problem, clock)
         if early is not None:
             return early
+        run.climb_to_m = to_alt_m
         res = self._layer_or_nothing(run, problem, stop, clock)
         if res is not None:
             return res
@@ -1121,7 +1126,7 @@ class DDRRT:
             options = self.router.layer_changes(
                 (float(pose[X]), float(pose[Y]), float(pose[PSI])), run.alt_m, cell, goal,
                 p.turn_radius_m, p.max_flight_path_angle_rad, motion, float(pose[T]),
-                p.airspeed_mps)
+                p.airspeed_mps, to_alt_m=run.climb_to_m)
             if options:
                 return options, node
         return [], run.last_safe_node

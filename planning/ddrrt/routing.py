@@ -125,7 +125,8 @@ class MapRouter:
     def layer_changes(self, pose_xyh: tuple[float, float, float], alt_amsl_m: float,
                       from_cell: int, goal_xy: np.ndarray, turn_radius_m: float | None,
                       max_fpa_rad: float, motion: MotionQuery | None = None,
-                      t_s: float = 0.0, airspeed_mps: float = 1.0) -> list[LayerChange]:
+                      t_s: float = 0.0, airspeed_mps: float = 1.0,
+                      to_alt_m: float | None = None) -> list[LayerChange]:
         """Layer changes from `pose_xyh` (Figure 55), nearest layer first.
 
         For each other layer linked to `from_cell` (eq. 5.2.2's C block), the aircraft climbs
@@ -135,6 +136,10 @@ class MapRouter:
         cell), the swept 3-D chords are free for `checker` (if given), and that layer has a
         route from the end cell to the goal's cell. (The end cell need not itself be linked to
         `from_cell`: the 3-D chord check already proves the climb free.)
+
+        `to_alt_m` (ours): climb or descend to that altitude instead, in the layer holding it
+        — which may be the aircraft's own (a climb within the layer, e.g. to finish a layer
+        change interrupted below the new layer's cruise altitude).
         """
         from planning.ddrrt.steering import arc_points
 
@@ -148,9 +153,13 @@ class MapRouter:
         here = int(m.cell_layer[from_cell])
         options: list[LayerChange] = []
         x, y, psi = pose_xyh
-        for layer in sorted(linked, key=lambda k: (abs(k - here), -k)):
+        targets = sorted(linked, key=lambda k: (abs(k - here), -k))
+        if to_alt_m is not None:
+            la = m.layer_of_altitude(to_alt_m)
+            targets = [] if la is None or (la != here and la not in linked) else [int(la)]
+        for layer in targets:
             lay = m.layers[layer]
-            z1 = 0.5 * (lay.z_lo_m + lay.z_hi_m)
+            z1 = 0.5 * (lay.z_lo_m + lay.z_hi_m) if to_alt_m is None else float(to_alt_m)
             dz = z1 - alt_amsl_m
             horiz = abs(dz) / math.tan(max_fpa_rad)
             goal_cell = self.locate(goal_xy, layer)

@@ -209,7 +209,7 @@ def test_a_climb_that_cannot_clear_the_legs_replans_a_climb_not_a_level_detour()
     assert d.kind is sv.DecisionKind.LAYER_CHANGE, d.reason
     assert "the climb from here does not clear" in d.reason
     zs = [z for _x, _y, z in d.waypoints]
-    assert zs == sorted(zs) and zs[-1] == pytest.approx(1050.0)  # climbs on, never levels
+    assert zs == sorted(zs) and zs[-1] == pytest.approx(850.0)  # finishes the climb first
     # far enough back, the climb to the waypoint's 850 m clears the wall: planned there
     far = replace(req, position=(0.0, -2000.0, 760.0))
     d = _port(m).plan(far, _never, lambda _p: None)
@@ -227,3 +227,22 @@ def test_a_fallback_during_a_climb_climbs_to_the_waypoint_altitude() -> None:
         sv.FallbackKind.RTL
     assert climbing_fallback(loiter, 100.0, 790.0, route, None) == (loiter, 100.0)
     assert climbing_fallback(loiter, 100.0, 790.0, [(0.0, 0.0, 5000.0)], m) == (loiter, 100.0)
+
+
+def test_layer_changes_to_a_given_altitude_may_stay_in_the_layer() -> None:
+    import math
+
+    from planning.ddrrt.routing import MapRouter
+
+    m = _map()
+    router = MapRouter(m)
+    cell = int(m.locate(np.array([[0.0, -2000.0]]), 0)[0])
+    goal = np.array([0.0, 2000.0])
+    args = ((0.0, -2000.0, math.pi / 2), 600.0, cell, goal, 109.0, math.radians(8.0))
+    inside = router.layer_changes(*args, to_alt_m=740.0)
+    assert len(inside) == 1 and (inside[0].from_layer, inside[0].to_layer) == (0, 0)
+    assert inside[0].end_xyz[2] == 740.0
+    assert inside[0].length_m == pytest.approx(140.0 / math.tan(math.radians(8.0)))
+    assert router.layer_changes(*args, to_alt_m=5000.0) == []
+    default = router.layer_changes(*args)
+    assert default[0].to_layer == 1 and default[0].end_xyz[2] == pytest.approx(850.0)

@@ -250,6 +250,7 @@ class Daemon:
         # in-layer revisions (continuations, reroutes) accepted since the last progress
         # toward the goal or the last layer change: the escalation count
         self.inlayer_revisions = 0
+        self._ceiling_m: float | None = None  # see _climb_ceiling
         # where the autopilot's current leg starts after a revision restarted it (ArduPlane
         # sets the leg's origin to the aircraft's position on a change of current item)
         self._leg_origin: tuple[int, tuple[float, float, float]] | None = None
@@ -679,7 +680,21 @@ class Daemon:
             loiter=None if loiter is None else (loiter.x_m, loiter.y_m, loiter.alt_amsl_m,
                                                 loiter.radius_m),
             prefer_layer_change=escalate(self.inlayer_revisions,
-                                         self.cfg.supervisor.layer_change_after))
+                                         self.cfg.supervisor.layer_change_after),
+            climb_ceiling_m=self._climb_ceiling(route))
+
+    def _climb_ceiling(self, route: list[tuple[float, float, float]]) -> float | None:
+        """The top of the layer above the mission's cruise layer (fixed at the first plan,
+        from the route then ahead: the mission as read, not yet revised); None without a
+        map."""
+        if self._map is None:
+            return None
+        if self._ceiling_m is None and route:
+            la = nearest_layer(self._map, max(z for _x, _y, z in route))
+            if la is not None:
+                top = min(la + 1, self._map.n_layers - 1)
+                self._ceiling_m = float(self._map.layers[top].z_hi_m)
+        return self._ceiling_m
 
     # -- commands --------------------------------------------------------------------------
     def _start_revision(self, d: sv.PlannerDecision) -> None:

@@ -188,6 +188,24 @@ def planning_altitude(sta_map: Any, request: sv.PlanRequest) -> tuple[float, str
         f"{alt:.0f} m)"
 
 
+def climb_target_m(sta_map: Any, alt_amsl_m: float, ceiling_m: float | None
+                   ) -> float | None:
+    """The altitude a layer change asked for by the daemon (escalation, detour bound) climbs
+    to: the mid altitude of the layer above the aircraft's, if there is one and it is not
+    above `ceiling_m` (the top of the layer above the mission's own: one layer up at most);
+    None otherwise. It never descends: dropping to a layer below the obstacle's sensed band
+    is not what "climb over it" means, and an obstacle still seen at the next layer's
+    altitude is not one to climb over again (`no_solution`: a dome over the goal)."""
+    la = sta_map.layer_of_altitude(alt_amsl_m)
+    if la is None or la + 1 >= sta_map.n_layers:
+        return None
+    lay = sta_map.layers[la + 1]
+    mid = 0.5 * (float(lay.z_lo_m) + float(lay.z_hi_m))
+    if ceiling_m is not None and mid > ceiling_m:
+        return None
+    return mid
+
+
 def climb_free(position: sv.Waypoint, waypoints: Sequence[sv.Waypoint], world: Any,
                max_fpa_rad: float) -> bool:
     """The legs from `position` through `waypoints` flown with the altitude moving toward
@@ -338,10 +356,11 @@ class DdrrtPort:
             if climb_to_m is not None:  # finish the climb in place first
                 lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 97
                            ).solve_layer_change(problem, stop, to_alt_m=climb_to_m)
-            if lc is None or lc.status is not PlanStatus.EXACT:
+            up = climb_target_m(m, alt, request.climb_ceiling_m)
+            if (lc is None or lc.status is not PlanStatus.EXACT) and up is not None:
                 lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 99
-                           ).solve_layer_change(problem, stop)
-            if lc.status is PlanStatus.EXACT:
+                           ).solve_layer_change(problem, stop, to_alt_m=up)
+            if lc is not None and lc.status is PlanStatus.EXACT:
                 result, escalated = lc, ", layer change first (" + (
                     "the climb from here does not clear the revised legs" if own_altitude
                     else "in-layer detours did not converge") + ")"
@@ -363,9 +382,11 @@ class DdrrtPort:
             # longer than the route is compared with climbing over; the shorter one is kept
             flown_m = route_length_m(request.position, np.asarray(
                 thin_path(path_points(result.path), world, fpa), dtype=float).reshape(-1, 3))
-            if flown_m > self.max_detour_ratio * in_layer_m + DETOUR_SLACK_M:
+            up = climb_target_m(m, alt, request.climb_ceiling_m)
+            if flown_m > self.max_detour_ratio * in_layer_m + DETOUR_SLACK_M and \
+                    up is not None:
                 lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 98
-                           ).solve_layer_change(problem, stop)
+                           ).solve_layer_change(problem, stop, to_alt_m=up)
                 lc_m = math.inf if lc.status is not PlanStatus.EXACT or lc.path is None else \
                     route_length_m(request.position, np.asarray(
                         thin_path(path_points(lc.path), world, fpa), dtype=float).reshape(-1, 3))

@@ -92,6 +92,9 @@ class PlanRequest:
     # escalation (ours): this many in-layer revisions were flown without progress toward the
     # goal, so the planner asks for B6's layer change before another in-layer detour
     prefer_layer_change: bool = False
+    # the highest altitude such an asked-for layer change may climb to (AMSL, m): the top of
+    # the layer above the mission's own; None: no limit
+    climb_ceiling_m: float | None = None
 
 
 @dataclass(frozen=True)

@@ -246,3 +246,20 @@ def test_layer_changes_to_a_given_altitude_may_stay_in_the_layer() -> None:
     assert router.layer_changes(*args, to_alt_m=5000.0) == []
     default = router.layer_changes(*args)
     assert default[0].to_layer == 1 and default[0].end_xyz[2] == pytest.approx(850.0)
+
+
+def test_an_asked_for_climb_goes_one_layer_up_never_down_nor_past_the_ceiling() -> None:
+    from daemon.planner_adapter import climb_target_m
+
+    m = _map(3)  # 550–750, 750–950, 950–1150
+    assert climb_target_m(m, 700.0, None) == 850.0
+    assert climb_target_m(m, 700.0, 950.0) == 850.0
+    assert climb_target_m(m, 850.0, 950.0) is None  # the next layer is above the ceiling
+    assert climb_target_m(m, 850.0, None) == 1050.0
+    assert climb_target_m(m, 1100.0, None) is None  # no layer above: never descends
+    # a port asked for a layer change at the ceiling plans in the layer instead
+    field = _field(m, _wall_points(-200.0, 200.0, 0.0, 760.0, 940.0))
+    req = replace(_request(field, prefer=True, alt=850.0, route_alt=850.0),
+                  climb_ceiling_m=950.0)
+    d = _port(m, max_detour_ratio=None).plan(req, _never, lambda _p: None)
+    assert d.kind is not sv.DecisionKind.LAYER_CHANGE or "first" not in d.reason

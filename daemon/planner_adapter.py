@@ -48,6 +48,8 @@ ESCAPE_SAMPLE_M = 50.0  # spacing of the free-cell samples along a leg
 MAX_DETOUR_RATIO = 2.0  # in-layer path / route length above which a climb is compared
 DETOUR_SLACK_M = 1000.0  # ... plus this (a short leg's detour is always long in ratio)
 PRISM_TOP_PAD_M = 30.0  # a sensed prism reaches this far above its layer's ceiling
+OVERFLY_MARGIN_M = 45.0  # a contact this far below a climb's altitude is overflown (the
+# prism's 30 m pad + the world's 15 m inflation)
 PLAN_ALT_TOL_M = 5.0  # an aircraft this far off its current waypoint's altitude is climbing
 CLIMB_SAMPLE_M = 50.0  # spacing of a climbing path's samples before thinning
 DEG = math.pi / 180.0
@@ -186,6 +188,23 @@ def planning_altitude(sta_map: Any, request: sv.PlanRequest) -> tuple[float, str
         target = z
     return target, f"; planned at the current climb's {target:.0f} m (aircraft at " \
         f"{alt:.0f} m)"
+
+
+def sensed_above(points: np.ndarray, polyline: np.ndarray, alt_amsl_m: float,
+                 clearance_m: float) -> bool:
+    """A sensed contact within 2 × `clearance_m` (horizontally) of `polyline` (the legs to
+    the rejoin waypoint) is at or above `alt_amsl_m` − OVERFLY_MARGIN_M: the obstacle is
+    seen at the altitude a climb would go to, so climbing over it is not known to work (a
+    dome over the goal, `no_solution`) — unlike a mesa whose top was sensed below it."""
+    import shapely
+
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    high = p[p[:, 2] >= alt_amsl_m - OVERFLY_MARGIN_M]
+    if len(high) == 0 or len(polyline) == 0:
+        return False
+    line = shapely.LineString(polyline[:, :2]) if len(polyline) > 1 else \
+        shapely.Point(polyline[0, :2])
+    return bool(np.any(shapely.distance(line, shapely.points(high[:, :2])) < 2.0 * clearance_m))
 
 
 def climb_target_m(sta_map: Any, alt_amsl_m: float, ceiling_m: float | None
@@ -353,10 +372,15 @@ class DdrrtPort:
             # escalation (ours, docs/ddrrt.md): in-layer detours around this obstacle did not
             # converge, so B6's layer change is asked for before another in-layer detour
             lc = None
-            if climb_to_m is not None:  # finish the climb in place first
+            ahead = np.vstack([np.asarray(actual, dtype=float)[None, :], route[:j + 1]])
+            if climb_to_m is not None and not sensed_above(obstacles, ahead, climb_to_m,
+                                                           self._clearance_m):
+                # finish the climb in place first
                 lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 97
                            ).solve_layer_change(problem, stop, to_alt_m=climb_to_m)
             up = climb_target_m(m, alt, request.climb_ceiling_m)
+            if up is not None and sensed_above(obstacles, ahead, up, self._clearance_m):
+                up = None
             if (lc is None or lc.status is not PlanStatus.EXACT) and up is not None:
                 lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 99
                            ).solve_layer_change(problem, stop, to_alt_m=up)
@@ -383,8 +407,10 @@ class DdrrtPort:
             flown_m = route_length_m(request.position, np.asarray(
                 thin_path(path_points(result.path), world, fpa), dtype=float).reshape(-1, 3))
             up = climb_target_m(m, alt, request.climb_ceiling_m)
+            ahead = np.vstack([np.asarray(actual, dtype=float)[None, :], route[:j + 1]])
             if flown_m > self.max_detour_ratio * in_layer_m + DETOUR_SLACK_M and \
-                    up is not None:
+                    up is not None and not sensed_above(obstacles, ahead, up,
+                                                        self._clearance_m):
                 lc = DDRRT(m, world, self._params, seed=self._seed + MAX_ATTEMPTS * pid + 98
                            ).solve_layer_change(problem, stop, to_alt_m=up)
                 lc_m = math.inf if lc.status is not PlanStatus.EXACT or lc.path is None else \
@@ -436,8 +462,11 @@ class DdrrtPort:
             # on the revised legs: plan from its own altitude, a flyable climb (layer
             # change) first — an in-layer plan at a transient altitude would level off
             # there, beside the top of the obstacle that forced the climb
-            return self.plan(replace(request, position=actual, prefer_layer_change=True),
-                             stop, progress, own_altitude=True, climb_to_m=alt)
+            climb = not sensed_above(obstacles, np.vstack([np.asarray(
+                actual, dtype=float)[None, :], route[:j + 1]]), alt, self._clearance_m)
+            return self.plan(replace(request, position=actual, prefer_layer_change=climb),
+                             stop, progress, own_altitude=True,
+                             climb_to_m=alt if climb else None)
         rest_alt, note = None, ""
         if kind is sv.DecisionKind.LAYER_CHANGE and waypoints:
             rest_alt, note = rest_altitude(waypoints[-1], route[j:], world)

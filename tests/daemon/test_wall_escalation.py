@@ -263,3 +263,24 @@ def test_an_asked_for_climb_goes_one_layer_up_never_down_nor_past_the_ceiling() 
                   climb_ceiling_m=950.0)
     d = _port(m, max_detour_ratio=None).plan(req, _never, lambda _p: None)
     assert d.kind is not sv.DecisionKind.LAYER_CHANGE or "first" not in d.reason
+
+
+def test_an_obstacle_sensed_at_the_climb_altitude_is_not_climbed_over() -> None:
+    from daemon.planner_adapter import sensed_above
+
+    legs = np.array([[0.0, -2000.0, 700.0], [0.0, 2000.0, 700.0]])
+    mesa_top = np.array([[50.0, 0.0, 880.0]])
+    assert not sensed_above(mesa_top, legs, 941.0, CLEARANCE)  # 61 m below: overflown
+    assert sensed_above(mesa_top, legs, 900.0, CLEARANCE)
+    dome = np.array([[150.0, 0.0, 941.0]])
+    assert sensed_above(dome, legs, 941.0, CLEARANCE)
+    aside = np.array([[650.0, 0.0, 941.0]])
+    assert not sensed_above(aside, legs, 941.0, CLEARANCE)  # far aside
+    # a port asked for a layer change with the wall also sensed at the layer above plans in
+    # the layer (no climb first)
+    m = _map()
+    pts = np.vstack([_wall_points(-200.0, 200.0, 0.0, 560.0, 740.0),
+                     _wall_points(-200.0, 200.0, 0.0, 820.0, 880.0)])
+    d = _port(m, max_detour_ratio=None).plan(_request(_field(m, pts), prefer=True), _never,
+                                             lambda _p: None)
+    assert "layer change first" not in d.reason

@@ -139,7 +139,7 @@ class MapRouter:
 
         `to_alt_m` (ours): climb or descend to that altitude instead, in the layer holding it
         — which may be the aircraft's own (a climb within the layer, e.g. to finish a layer
-        change interrupted below the new layer's cruise altitude).
+        change interrupted below the new layer's cruise altitude) — turning at 1/R first.
         """
         from planning.ddrrt.steering import arc_points
 
@@ -166,7 +166,12 @@ class MapRouter:
             if goal_cell < 0:
                 continue
             kmax = 1.0 / turn_radius_m if turn_radius_m else 0.0
-            for kappa in (0.0, 0.5 * kmax, -0.5 * kmax, kmax, -kmax) if kmax else (0.0,):
+            kappas = (0.0, 0.5 * kmax, -0.5 * kmax, kmax, -kmax) if kmax else (0.0,)
+            if to_alt_m is not None and kmax:
+                # finishing a climb beside an obstacle: turn in place first (a climbing turn
+                # stays within 2R of where the aircraft has been; straight ahead is unseen)
+                kappas = (kmax, -kmax, 0.5 * kmax, -0.5 * kmax, 0.0)
+            for kappa in kappas:
                 n = max(2, math.ceil(horiz / 10.0))
                 s = np.linspace(0.0, horiz, n + 1)
                 pts = arc_points(x, y, psi, kappa, s)

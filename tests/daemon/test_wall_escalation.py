@@ -242,6 +242,7 @@ def test_layer_changes_to_a_given_altitude_may_stay_in_the_layer() -> None:
     inside = router.layer_changes(*args, to_alt_m=740.0)
     assert len(inside) == 1 and (inside[0].from_layer, inside[0].to_layer) == (0, 0)
     assert inside[0].end_xyz[2] == 740.0
+    assert abs(inside[0].curvature_per_m) == pytest.approx(1.0 / 109.0)  # turns in place
     assert inside[0].length_m == pytest.approx(140.0 / math.tan(math.radians(8.0)))
     assert router.layer_changes(*args, to_alt_m=5000.0) == []
     default = router.layer_changes(*args)

@@ -311,7 +311,8 @@ class DdrrtPort:
 
     def plan(self, request: sv.PlanRequest, stop: Any,
              progress: Callable[[sv.Phase], None], *,
-             own_altitude: bool = False, climb_to_m: float | None = None
+             own_altitude: bool = False, climb_to_m: float | None = None,
+             assumed_tops: bool = True
              ) -> sv.PlannerDecision:
         from planning.collision import Intruder
         from planning.ddrrt import DDRRT, AircraftState, EventKind, PlanProblem
@@ -354,7 +355,8 @@ class DdrrtPort:
                                       reason="no cell route to the rejoin waypoint")
         world = self._world_factory()
         if not self.sensed_in_map:
-            add_sensed(world, obstacles, unknown_tops(m, request.prisms), self._clearance_m)
+            add_sensed(world, obstacles, unknown_tops(m, request.prisms) if assumed_tops
+                       else request.prisms, self._clearance_m)
         sx, sy, salt, scourse, self.last_start = start_state(request, world)
         world.set_intruders([Intruder(tuple(p), tuple(v), 0.0, self._r_safe_m, id=f"i{k}")
                              for k, (p, v) in enumerate(request.intruders)])
@@ -450,6 +452,13 @@ class DdrrtPort:
                     replace_current=True, tree_edges=edges, samples=result.samples,
                     reason=f"intruder escape: {offset:.0f} m offset leg, rejoin route[{k}] "
                     f"({why})")
+        if why and result.status is PlanStatus.INVALID_START and assumed_tops and \
+                request.prisms and not self.sensed_in_map:
+            # the aircraft (mid-climb) is inside only the assumed part of a sensed prism
+            # (`unknown_tops`), not the sensed one: it is there already, so plan with the
+            # sensed prisms as they are
+            return self.plan(request, stop, progress, own_altitude=own_altitude,
+                             climb_to_m=climb_to_m, assumed_tops=False)
         if why:
             return sv.PlannerDecision(pid, sv.DecisionKind.NO_SOLUTION, reason=why,
                                       tree_edges=edges, samples=result.samples)

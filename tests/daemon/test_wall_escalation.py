@@ -285,3 +285,26 @@ def test_an_obstacle_sensed_at_the_climb_altitude_is_not_climbed_over() -> None:
     d = _port(m, max_detour_ratio=None).plan(_request(_field(m, pts), prefer=True), _never,
                                              lambda _p: None)
     assert "layer change first" not in d.reason
+
+
+def test_a_start_inside_only_the_assumed_top_of_a_prism_is_planned_from() -> None:
+    m = _map()
+    # sensed band 700–720 m: the prism is 670–760 m (775 m inflated), its assumed top 780 m
+    # (795 m inflated)
+    thick = np.vstack([_wall_points(-4000.0, 4000.0, y, 700.0, 720.0)
+                       for y in (-100.0, 0.0, 100.0, 200.0, 300.0)])  # every start inside
+    field = _field(m, thick)
+    ahead = ((0.0, 1000.0, 785.0), (0.0, 2000.0, 785.0))
+    req = replace(_request(field, alt=785.0, route_alt=785.0), position=(0.0, 0.0, 785.0),
+                  route=ahead)
+    d = _port(m).plan(req, _never, lambda _p: None)
+    assert d.kind is not sv.DecisionKind.NO_SOLUTION, d.reason
+    # the premise: the aircraft is inside the assumed top only
+    from daemon.planner_adapter import add_sensed, unknown_tops
+    from planning.collision import CollisionWorld
+
+    here = np.array([[0.0, 0.0, 785.0]])
+    for prisms, free in ((field.prisms, True), (unknown_tops(m, field.prisms), False)):
+        w = CollisionWorld.from_map(m)
+        add_sensed(w, field.points, prisms, CLEARANCE)
+        assert bool(w.points_free(here)[0]) is free

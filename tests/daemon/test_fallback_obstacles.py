@@ -74,7 +74,7 @@ def test_the_naive_loiter_collides_and_the_chosen_circle_clears_the_sensed_cylin
     assert plan.candidates_checked >= 2
 
 
-def test_a_layer_boxed_in_by_contacts_climbs_and_without_a_layer_above_rtl() -> None:
+def test_a_layer_boxed_in_by_contacts_climbs_only_where_the_helix_is_clear() -> None:
     m = _map()
     rng = np.random.default_rng(1)
     # contacts everywhere within 1.2 km at cruise altitude: no loiter circle is clear
@@ -85,12 +85,21 @@ def test_a_layer_boxed_in_by_contacts_climbs_and_without_a_layer_above_rtl() -> 
     checker = LoiterChecker(_world(m, field), prisms=field.prisms, margin_m=R_MAP)
     kw = dict(position=(0.0, 0.0, 700.0), course_rad=math.pi / 2, track=TRACK,
               loiter_radius_m=150.0, min_turn_radius_m=110.0)
+    # the climb's first lap is flown through the contacts at cruise altitude: not clear
+    # (a circle clear only at the top, the old rule, would have been chosen) → RTL
     plan = choose_fallback(sv.FallbackKind.LOITER, checker, climb_m=150.0, **kw)
+    assert plan.choice is FallbackChoice.RTL and "climb" in plan.reason
+    # contacts only below the aircraft's altitude band: the loiter here is clear
+    low = np.column_stack([xy, np.full(len(xy), 600.0)])
+    field = ObstacleField.build(low, sta_map=m, layer=0, grow_m=CLEARANCE - R_MAP)
+    checker = LoiterChecker(_world(m, field), prisms=field.prisms, margin_m=R_MAP)
+    plan = choose_fallback(sv.FallbackKind.CLIMB, checker, climb_m=150.0, **kw)
     assert plan.choice is FallbackChoice.CLIMB and plan.circle is not None
     assert plan.circle.alt_amsl_m == pytest.approx(850.0)
-    # 300 m up is above the mapped airspace: not free → RTL
-    plan = choose_fallback(sv.FallbackKind.LOITER, checker, climb_m=300.0, **kw)
-    assert plan.choice is FallbackChoice.RTL and plan.circle is None
+    # 300 m up is above the mapped airspace: not free → the loiter (CLIMB preferred, then
+    # loiter) or RTL
+    plan = choose_fallback(sv.FallbackKind.CLIMB, checker, climb_m=300.0, **kw)
+    assert plan.choice is FallbackChoice.LOITER
     assert choose_fallback(sv.FallbackKind.RTL, checker, climb_m=100.0, **kw).choice is \
         FallbackChoice.RTL
 
@@ -330,4 +339,4 @@ def test_a_far_free_cell_centre_is_not_a_fallback_unexplored_airspace_is_not_saf
               loiter_radius_m=150.0, min_turn_radius_m=110.0, cell_centres=far)
     plan = choose_fallback(sv.FallbackKind.LOITER, checker, climb_m=150.0, **kw)
     assert plan.circle is None or math.hypot(plan.circle.x_m, plan.circle.y_m) < 600.0, plan
-    assert plan.choice is FallbackChoice.CLIMB  # boxed in at cruise: the climb circle here
+    assert plan.choice is FallbackChoice.RTL  # boxed in at cruise, nothing explored is clear

@@ -46,7 +46,8 @@ SUPERVISOR_KEYS = {"fallback": str, "climb_m": float, "r_safe_m": float,
                    "reroute_timeout_s": float, "layer_change_timeout_s": float,
                    "upload_timeout_s": float, "resume_timeout_s": float,
                    "fallback_hold_s": float, "planner_budget_s": float,
-                   "progress_timeout_s": float, "no_map_planning": bool}
+                   "progress_timeout_s": float, "no_map_planning": bool,
+                   "layer_change_after": int}
 FAULT_KEYS = ("drop_p", "duplicate_p", "reorder_p", "delay_s", "jitter_s")
 APPROACHES = ("head_on", "crossing", "overtaking")
 
@@ -221,6 +222,10 @@ def _daemon(path: Path, t: dict[str, Any]) -> tuple[dict[str, Any], dict[str, fl
         if typ is bool:
             if not isinstance(t[k], bool):
                 raise _err(path, f"daemon.{k}", f"must be true or false, got {t[k]!r}")
+            sup[k] = t[k]
+        elif typ is int:
+            if isinstance(t[k], bool) or not isinstance(t[k], int) or not 0 <= t[k] <= 1000:
+                raise _err(path, f"daemon.{k}", f"must be an integer in [0, 1000], got {t[k]!r}")
             sup[k] = t[k]
         elif typ is str:
             if t[k] not in ("loiter", "climb", "rtl"):

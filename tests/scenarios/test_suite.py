@@ -25,10 +25,7 @@ SPEEDUP = 6.0
 NEEDS_DEM = {"narrow_canyon": "grand_canyon"}
 # Known failures of the parts under test (docs/scenarios.md, "Known limits"); not strict, so
 # a fixed daemon or DDRRT shows up as XPASS.
-KNOWN = {
-    "wall_layer_change": "DDRRT/daemon: the layer change is found but the revised legs "
-                         "re-trigger the threat; replans from the loiter fail",
-}
+KNOWN: dict[str, str] = {}
 # Intruder scenarios must keep the daemon's separation radius (0.25 nm), not merely avoid a
 # ground-truth collision.
 R_SAFE_M = SupervisorSection().r_safe_m

@@ -68,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"config": str(path) if path else "(built-in defaults)",
                           "valid": True, "settings": asdict(cfg)}, indent=2))
         return 0
+    import faulthandler
+
+    faulthandler.enable()  # a native crash leaves its thread stacks on stderr (the journal)
     from daemon.app import Daemon
     from daemon.planner_adapter import planner_for
 

@@ -36,6 +36,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--time-scale", type=float, default=None,
                    help="daemon clock = wall clock x N (the SITL's speed-up)")
     args = p.parse_args(argv)
+    import faulthandler
+
+    faulthandler.enable()  # a native crash (seen once: exit -11) leaves its stacks on stderr
 
     from daemon import config
     from daemon.app import Daemon

@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -321,31 +322,19 @@ class OmplPlanner:
         si.setup()
         samples = [0]
 
-        class _Grid(oc.GridDecomposition):  # type: ignore[misc, name-defined]
-            def project(self, st: object, coord: object) -> None:
-                # OMPL 2.0.1's nanobind trampoline hands Python a *copy* of the C++
-                # coordinate vector: these writes never reach C++ there, and the instance
-                # is patched (`patch_grid_projection`); kept for a fixed binding
-                coord[0] = st.getX()  # type: ignore[index, attr-defined]
-                coord[1] = st.getY()  # type: ignore[index, attr-defined]
-
-            def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
-                                st: object) -> None:
-                samples[0] += 1
-                sampler.sampleUniform(st)  # type: ignore[attr-defined]
-                st.setX(coord[0])  # type: ignore[index, attr-defined]
-                st.setY(coord[1])  # type: ignore[index, attr-defined]
+        def count_sample() -> None:
+            samples[0] += 1
 
         cells = p.syclop_cells or int(np.clip(round(max(xmax - xmin, ymax - ymin)
                                                     / p.syclop_cell_m), 2, 64))
-        grid = _Grid(cells, 2, bounds)
+        grid = xy_grid(cells, bounds, on_sample=count_sample)
         how = "Python projection"
         if cells > 1 and not syclop_grid_works():
             how = "patched projection"
             if not (syclop_patch_works() and patch_grid_projection(grid, (xmin, ymin))):
                 cells, how = 1, ("one cell: OMPL 2.0.1's Python GridDecomposition.project "
                                  "cannot return coordinates and the patch did not verify")
-                grid = _Grid(1, 2, bounds)
+                grid = xy_grid(1, bounds, on_sample=count_sample)
         if cells > 1:
             n = p.syclop_estimate_raster
             gx, gy = np.meshgrid(np.linspace(xmin, xmax, n), np.linspace(ymin, ymax, n),
@@ -466,20 +455,46 @@ def syclop_grid_works() -> bool:
     states far apart locate in different cells of a 2 × 2 grid (False in OMPL 2.0.1, see
     `patch_grid_projection`)."""
     from ompl import base as ob
-    from ompl import control as oc
 
     space, b = _unit_se2(ob)
+    return _locates_apart(xy_grid(2, b), space)
 
-    class _Probe(oc.GridDecomposition):  # type: ignore[misc, name-defined]
+
+@functools.cache
+def _xy_grid_class() -> type:
+    """The one `GridDecomposition` subclass over an SE(2) state's (x, y) (built on first use:
+    OMPL is imported lazily)."""
+    from ompl import control as oc
+
+    class XyGrid(oc.GridDecomposition):  # type: ignore[misc, name-defined]
+        on_sample: Callable[[], None] | None = None
+
         def project(self, st: object, coord: object) -> None:
+            # OMPL 2.0.1's nanobind trampoline hands Python a *copy* of the C++ coordinate
+            # vector: these writes never reach C++ there, and the instance is patched
+            # (`patch_grid_projection`); kept for a fixed binding
             coord[0] = st.getX()  # type: ignore[index, attr-defined]
             coord[1] = st.getY()  # type: ignore[index, attr-defined]
 
         def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
                             st: object) -> None:
+            if self.on_sample is not None:
+                self.on_sample()
             sampler.sampleUniform(st)  # type: ignore[attr-defined]
+            st.setX(coord[0])  # type: ignore[index, attr-defined]
+            st.setY(coord[1])  # type: ignore[index, attr-defined]
 
-    return _locates_apart(_Probe(2, 2, b), space)
+    return XyGrid
+
+
+def xy_grid(cells: int, bounds: object, *, on_sample: Callable[[], None] | None = None
+            ) -> object:
+    """A `cells` × `cells` grid decomposition of `bounds` (an OMPL `RealVectorBounds(2)`)
+    projecting SE(2) states on (x, y); `on_sample` is called for every state Syclop samples
+    in a region."""
+    grid = _xy_grid_class()(cells, 2, bounds)
+    grid.on_sample = on_sample
+    return grid
 
 
 def _unit_se2(ob: object) -> tuple[object, object]:
@@ -593,17 +608,7 @@ def _symbol(vptr: int, slot: int) -> str:
 def syclop_patch_works() -> bool:
     """Whether `patch_grid_projection` gives a grid that locates states correctly here."""
     from ompl import base as ob
-    from ompl import control as oc
 
     space, b = _unit_se2(ob)
-
-    class _Probe(oc.GridDecomposition):  # type: ignore[misc, name-defined]
-        def project(self, st: object, coord: object) -> None:
-            pass
-
-        def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
-                            st: object) -> None:
-            sampler.sampleUniform(st)  # type: ignore[attr-defined]
-
-    grid = _Probe(4, 2, b)
+    grid = xy_grid(4, b)
     return patch_grid_projection(grid, (0.0, 0.0)) and _locates_apart(grid, space)

@@ -19,6 +19,7 @@ from planning.baselines.ompl_adapter import (
     patch_grid_projection,
     syclop_grid_works,
     syclop_patch_works,
+    xy_grid,
 )
 from planning.collision import CollisionWorld
 from planning.ddrrt import AircraftState, PlanProblem
@@ -74,10 +75,9 @@ def test_syclop_is_deterministic_and_respects_the_sample_budget() -> None:
     assert np.array_equal(a.forest_xy, b.forest_xy) and a.checks == b.checks
 
 
-def test_syclop_counts_its_checks_through_the_shared_world() -> None:
-    case = ex.easy_case()
+def _counting(world: object) -> tuple[object, list[int]]:
+    """`world` with its layer validity queries counted (calls[0])."""
     calls = [0]
-    world = case.world()
 
     class Counting:
         def __getattr__(self, name: str) -> object:
@@ -89,7 +89,14 @@ def test_syclop_counts_its_checks_through_the_shared_world() -> None:
                 return counted
             return attr
 
-    run = OmplPlanner("ompl_syclop", Counting(), case.sta_map.domain,  # type: ignore[arg-type]
+    return Counting(), calls
+
+
+def test_syclop_counts_its_checks_through_the_shared_world() -> None:
+    case = ex.easy_case()
+    counting, calls = _counting(case.world())
+
+    run = OmplPlanner("ompl_syclop", counting, case.sta_map.domain,  # type: ignore[arg-type]
                       OmplParams(total_samples=200, turn_radius_m=case.turn_radius_m),
                       seed=0).solve(case.problem())
     # the adapter's own start/goal pre-check uses a separate counter (2 queries)
@@ -99,21 +106,10 @@ def test_syclop_counts_its_checks_through_the_shared_world() -> None:
 @pytest.mark.parametrize("kind", ["ompl_rrt", "ompl_rrtconnect", "ompl_rrtstar"])
 def test_geometric_adapters_count_one_check_per_state_or_motion_query(kind: str) -> None:
     case = ex.easy_case()
-    calls = [0]
-    world = case.world()
-
-    class Counting:
-        def __getattr__(self, name: str) -> object:
-            attr = getattr(world, name)
-            if name in ("layer_points_free", "layer_segments_free"):
-                def counted(*a: object, **k: object) -> object:
-                    calls[0] += 1
-                    return attr(*a, **k)
-                return counted
-            return attr
+    counting, calls = _counting(case.world())
 
     op = OmplParams(total_samples=300, turn_radius_m=case.turn_radius_m)
-    run = OmplPlanner(kind, Counting(), case.sta_map.domain, op,  # type: ignore[arg-type]
+    run = OmplPlanner(kind, counting, case.sta_map.domain, op,  # type: ignore[arg-type]
                       seed=0).solve(case.problem())
     assert calls[0] == run.checks + 2
     assert run.samples <= 300
@@ -123,7 +119,6 @@ def test_the_patched_grid_locates_states_in_their_cells() -> None:
     """OMPL 2.0.1's Python `project` cannot return coordinates (every state lands in cell
     0); the patched grid must locate states where GridDecomposition's own indexing says."""
     from ompl import base as ob
-    from ompl import control as oc
 
     assert syclop_grid_works() or syclop_patch_works()
     lo, hi, n = (-3000.0, 500.0), (7000.0, 4500.0), 5
@@ -134,16 +129,7 @@ def test_the_patched_grid_locates_states_in_their_cells() -> None:
         b.setHigh(k, hi[k])
     space.setBounds(b)
 
-    class Grid(oc.GridDecomposition):  # type: ignore[misc, name-defined]
-        def project(self, st: object, coord: object) -> None:
-            coord[0] = st.getX()  # type: ignore[index, attr-defined]
-            coord[1] = st.getY()  # type: ignore[index, attr-defined]
-
-        def sampleFullState(self, sampler: object, coord: object,  # noqa: N802
-                            st: object) -> None:
-            sampler.sampleUniform(st)  # type: ignore[attr-defined]
-
-    grid = Grid(n, 2, b)
+    grid = xy_grid(n, b)
     if not syclop_grid_works():
         assert not patch_grid_projection(grid, (0.0, 0.0))  # wrong bounds: refused
         assert patch_grid_projection(grid, lo)

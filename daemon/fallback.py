@@ -247,7 +247,6 @@ class LoiterChecker:
             pass
         return None
 
-
     def helix_clear(self, circle: LoiterCircle, from_xyz: Sequence[float],
                     climb_angle_rad: float, course_rad: float) -> str | None:
         """None if the climbing helix on `circle` — from where the aircraft joins the ring
@@ -313,12 +312,7 @@ class LoiterChecker:
     def _point_free(self, xyz: np.ndarray) -> bool:
         """Free of static obstacles (the map, the sensed prisms); intruders are judged on
         the timed transit instead."""
-        if self._world is None:
-            pt = shapely.Point(float(xyz[0]), float(xyz[1]))
-            return not any(pr.z_lo_m - self._margin_m <= float(xyz[2]) <= pr.z_hi_m
-                           + self._margin_m and shapely.distance(pt, pr.footprint)
-                           <= self._margin_m for pr in self._prisms)
-        return bool(np.all(self._world.segments_free(xyz[None], xyz[None] + 1e-3)))
+        return bool(self._segments_free_mask(np.vstack([xyz, xyz + 1e-3]))[0])
 
     def _first_free(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """`a` if it is free, else the first free point on a→b (sampled every 10 m): an

@@ -280,7 +280,8 @@ def run_campaign(dem: str, runs: int, out_dir: str, *, seed: int = 0, workers: i
         rows = [r for r in read_rows(out / "results.csv")
                 if r.get("case") in done and r.get("seed") == done[r["case"]]]
         say(f"resuming: {len(rows)} of {len(cases)} cases already in results.csv")
-    todo = [c for c in cases if c.index not in {r.get("case") for r in rows}]
+    done_cases = {r.get("case") for r in rows}
+    todo = [c for c in cases if c.index not in done_cases]
     client, cluster = _client(workers, scheduler)
     try:
         from dask.distributed import as_completed

@@ -577,7 +577,10 @@ class Daemon:
     def _check_progress(self, now: float, pose: Pose) -> None:
         """NoProgress when revisions were flown (one accepted since the last progress) but
         the aircraft has not got PROGRESS_M closer to the mission's last positioned item for
-        `progress_timeout_s`."""
+        `progress_timeout_s` — later if the last revision's own route promises that progress
+        (`_progress_promise`), but never later than `progress_hard_timeout_s`: a thrash of
+        revisions that each promise progress (detours and layer changes around an obstacle
+        over the goal, seen piece by piece) ends in a held fallback."""
         if self.mission is None or self.geo is None:
             return
         last = next((it for it in reversed(self.mission[1:]) if it.has_position), None)
@@ -592,11 +595,14 @@ class Daemon:
         elif d < self._progress_best_m - PROGRESS_M:
             self._progress_best_m, self._progress_best_s = d, now
             self.inlayer_revisions = 0
-        limit = self.cfg.supervisor.progress_timeout_s
-        if not self.state.gave_up and self._last_accept_s >= self._progress_best_s and \
-                now - self._progress_best_s > limit and now > self._promise_until_s:
+        sup = self.cfg.supervisor
+        if not self.state.gave_up and no_progress_due(
+                now, best_s=self._progress_best_s, last_accept_s=self._last_accept_s,
+                promise_until_s=self._promise_until_s, timeout_s=sup.progress_timeout_s,
+                hard_timeout_s=sup.progress_hard_timeout_s):
             self._step(sv.NoProgress(now, f"{d:.0f} m from the goal, no {PROGRESS_M:.0f} m "
-                                     f"closer in {limit:g} s of revisions"))
+                                     f"closer in {now - self._progress_best_s:.0f} s of "
+                                     "revisions"))
 
     def _progress_promise(self, now: float) -> float:
         """When the revision just verified, flown as planned, brings the aircraft PROGRESS_M
@@ -877,6 +883,18 @@ def climbing_fallback(kind: sv.FallbackKind, climb_m: float, alt_amsl_m: float,
     if target - alt_amsl_m > PLAN_ALT_TOL_M and sta_map.layer_of_altitude(target) is not None:
         return sv.FallbackKind.CLIMB, target - alt_amsl_m
     return kind, climb_m
+
+
+def no_progress_due(now: float, *, best_s: float, last_accept_s: float,
+                    promise_until_s: float, timeout_s: float, hard_timeout_s: float) -> bool:
+    """The no-progress rule (ours, B6): a revision was accepted since the last progress
+    (`best_s`, the time the aircraft last got PROGRESS_M closer to the goal) and `timeout_s`
+    has passed since — unless the last revision's own route promises that progress by
+    `promise_until_s`, a promise honoured only until `hard_timeout_s` since the last
+    progress. Times in the daemon's clock, s."""
+    since = now - best_s
+    return last_accept_s >= best_s and since > timeout_s and (
+        now > promise_until_s or since > hard_timeout_s)
 
 
 def count_inlayer(count: int, kind: sv.DecisionKind, level: bool = True) -> int:

@@ -61,6 +61,9 @@ class SupervisorSection:
     # revisions flown without getting PROGRESS_M closer to the mission's goal for this long:
     # fallback, held (the reroutes do not converge)
     progress_timeout_s: float = 60.0
+    # ... and for this long however far a revision's own route promises progress later:
+    # bounds the thrash of detours and layer changes around an obstacle over the goal
+    progress_hard_timeout_s: float = 120.0
     # without a map: plan on a local map of the sensed prisms (source V-3-6) instead of
     # falling back at the first threat
     no_map_planning: bool = False
@@ -202,7 +205,13 @@ def parse(text: str, source: str = "<config>") -> DaemonConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"{source}: not valid TOML: {exc}") from None
-    return _section(DaemonConfig, data, "", source)
+    cfg = _section(DaemonConfig, data, "", source)
+    sup = cfg.supervisor
+    if sup.progress_hard_timeout_s < sup.progress_timeout_s:
+        raise InputFileError(f"{source}: supervisor.progress_hard_timeout_s must be >= "
+                             f"supervisor.progress_timeout_s ({sup.progress_timeout_s:g}), got "
+                             f"{sup.progress_hard_timeout_s!r}")
+    return cfg
 
 
 def load(path: str | os.PathLike[str] | None) -> tuple[DaemonConfig, Path | None]:

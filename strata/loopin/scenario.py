@@ -46,7 +46,8 @@ SUPERVISOR_KEYS = {"fallback": str, "climb_m": float, "r_safe_m": float,
                    "reroute_timeout_s": float, "layer_change_timeout_s": float,
                    "upload_timeout_s": float, "resume_timeout_s": float,
                    "fallback_hold_s": float, "planner_budget_s": float,
-                   "progress_timeout_s": float, "no_map_planning": bool,
+                   "progress_timeout_s": float, "progress_hard_timeout_s": float,
+                   "no_map_planning": bool,
                    "layer_change_after": int}
 FAULT_KEYS = ("drop_p", "duplicate_p", "reorder_p", "delay_s", "jitter_s")
 APPROACHES = ("head_on", "crossing", "overtaking")

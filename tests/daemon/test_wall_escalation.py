@@ -13,7 +13,7 @@ import pytest
 import shapely
 
 from daemon import supervisor as sv
-from daemon.app import climbing_fallback, count_inlayer, escalate
+from daemon.app import climbing_fallback, count_inlayer, escalate, no_progress_due
 from daemon.config import DaemonConfig, parse
 from daemon.obstacles import ObstacleField
 from daemon.planner_adapter import DdrrtPort, ddrrt_params, planning_altitude
@@ -147,6 +147,28 @@ def test_escalation_counts_in_layer_revisions_and_resets_on_a_layer_change() -> 
     with pytest.raises(UserError, match="layer_change_after"):
         parse("[supervisor]\nlayer_change_after = -1\n")
     assert shapely is not None
+
+
+def test_no_progress_honours_a_promise_only_until_the_hard_timeout() -> None:
+    kw = dict(best_s=100.0, timeout_s=60.0, hard_timeout_s=120.0)
+    # no revision accepted since the last progress: never due
+    assert not no_progress_due(1000.0, last_accept_s=90.0, promise_until_s=-np.inf, **kw)
+    # a revision flown, no promise: due after the timeout, not before
+    assert not no_progress_due(159.0, last_accept_s=110.0, promise_until_s=-np.inf, **kw)
+    assert no_progress_due(161.0, last_accept_s=110.0, promise_until_s=-np.inf, **kw)
+    # a promise of progress by 200 s postpones it ...
+    assert not no_progress_due(190.0, last_accept_s=150.0, promise_until_s=200.0, **kw)
+    assert no_progress_due(201.0, last_accept_s=150.0, promise_until_s=200.0, **kw)
+    # ... but each new revision's promise (the no_solution thrash) only up to the hard bound
+    assert not no_progress_due(219.0, last_accept_s=215.0, promise_until_s=260.0, **kw)
+    assert no_progress_due(221.0, last_accept_s=215.0, promise_until_s=260.0, **kw)
+
+
+def test_the_hard_progress_timeout_is_not_shorter_than_the_soft_one() -> None:
+    with pytest.raises(UserError, match="progress_hard_timeout_s"):
+        parse("[supervisor]\nprogress_timeout_s = 90.0\nprogress_hard_timeout_s = 60.0\n")
+    assert parse("[supervisor]\nprogress_hard_timeout_s = 300.0\n"
+                 ).supervisor.progress_hard_timeout_s == 300.0
 
 
 def test_a_climb_does_not_count_and_sensed_tops_reach_above_the_layer_ceiling() -> None:

@@ -96,6 +96,7 @@ class Event:
     cells: tuple[int, ...] = ()
     budget: SdrBudget | None = None
     t_s: float | None = None  # the injected clock's time, when a clock was given
+    checks: int | None = None  # validity queries spent when it happened (session 3)
 
 
 @dataclass(frozen=True)
@@ -180,6 +181,20 @@ class DdrrtParams:
     # problem's waypoints, goal): a branch that follows its plan is left alone without a
     # query (easy4, canyon: 1–2 % over the plan, 4 queries spent for nothing); None: always
     shorten_min_excess: float | None = 0.05
+    # SDR cut probe (ours, session 3): when an SDR episode has spent `sdr_cut_probe_after`
+    # seeds (then 2×, 4×, … up to `sdr_cut_probes` probes) without breaching, the window's
+    # vertical cross-section through the blocked point nearest the target cell is asked in
+    # one motion query per window cell crossing it (chords ≤ `sdr_cut_chord_m`): every chord
+    # blocked ⇒ the window is cut between the tree and the target cell, SDR fails at once
+    # (B5 without spending the budget). `layer_cut`: the same section through every other
+    # cell of the layer (≤ `layer_cut_max_cells` queries) all blocked, with the goal beyond
+    # it ⇒ no route of the layer can cross it: B6 goes to the layer change at once.
+    sdr_cut_probe: bool = True
+    sdr_cut_probe_after: int = 12
+    sdr_cut_probes: int = 3
+    sdr_cut_chord_m: float = 10.0
+    layer_cut: bool = True
+    layer_cut_max_cells: int = 16
     budget_base: BudgetBase = BudgetBase.REMAINING  # TOTAL reproduces Figures 47–52
     budget_disc_cap: bool = False  # source recommendation B2
     k_routes: int = 5
@@ -259,6 +274,8 @@ class PlanResult:
     decision_sample: int | None = None  # seed count of the first collision (obstacle seen)
     decision_s: float | None = None  # clock time from first collision to the outcome
     length_unshortened_m: float | None = None  # the branch's length before `shorten`
+    # checks per phase ("start", "pdr", "sdr", "cut_probe", "layer_change", "shorten")
+    checks_by_phase: tuple[tuple[str, int], ...] = ()
 
     @property
     def success(self) -> bool:
@@ -300,6 +317,12 @@ class _Run:
     planned_length_m: float = 0.0  # start → the problem's waypoints → goal polyline
     climb_to_m: float | None = None  # solve_layer_change's target altitude, if any
     sdr_box: tuple[float, float, float, float, float, float] | None = None
+    # SDR cut probe (session 3): blocked chord ends seen since the episode began (the one
+    # that sent PDR into SDR included), x of the sections probed, probes spent, layer cut
+    blocked_xy: list[tuple[float, float]] = field(default_factory=list)
+    probed_x: list[float] = field(default_factory=list)
+    cut_probes: int = 0
+    layer_cut_x: float | None = None
     # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
 
 
@@ -376,6 +399,8 @@ class DDRRT:
             ts = float(p[T]) + s / self.params.airspeed_mps
         k = run.queries.motion_prefix(pts[:, :2], ts)
         ok = k == pts.shape[0] - 1
+        if not ok:
+            run.blocked_xy.append((float(pts[k + 1, X]), float(pts[k + 1, Y])))
         if key is not None:
             free_m, blk_lo, blk_hi = run.arc_cache.get(key, (0.0, math.inf, math.inf))
             chord = ext.length_m / (pts.shape[0] - 1)
@@ -496,6 +521,7 @@ class DDRRT:
         return i
 
     def _event(self, run: _Run, event: Event) -> None:
+        event = replace(event, checks=run.queries.checks)
         if run.clock is not None:
             event = replace(event, t_s=run.clock())
         run.events.append(event)
@@ -628,6 +654,10 @@ class DDRRT:
         run.schedule = SdrSchedule(tuple(behind) + tuple(window), run.budget.branches,
                                    i_seq=len(behind))
         run.mode = Mode.SDR
+        run.queries.phase = "sdr"
+        run.blocked_xy = run.blocked_xy[-1:]  # the collision that sent PDR here
+        run.probed_x = []
+        run.cut_probes = 0
         run.active_tree = int(run.forest.tree[run.last_safe_node])
         self._event(run, Event(EventKind.ENTER_SDR, run.samples,
                                 f"bias {run.bias.pct} % ≤ {run.bias.rule.sdr_threshold_pct} %: "
@@ -708,7 +738,7 @@ class DDRRT:
         twice the budget, up to `sdr_retries` times (the source would give up on a budget
         that was only an area share)."""
         if (sched is None or budget is None or run.sdr_retries >= self.params.sdr_retries
-                or run.samples >= self.params.total_samples):
+                or run.samples >= self.params.total_samples or sched.cut):
             return False
         run.sdr_retries += 1
         del run.excluded[n_excluded:]  # the failed transition is tried again
@@ -716,6 +746,7 @@ class DDRRT:
         run.budget = replace(budget, branches=branches)
         run.schedule = replace(sched, budget=branches, used=0)
         run.mode = Mode.SDR
+        run.queries.phase = "sdr"
         self._event(run, Event(EventKind.ENTER_SDR, run.samples,
                                f"no route avoids {sched.current_cell} → {sched.next_cell}: "
                                f"SDR again in cells {list(sched.window)} with "
@@ -774,6 +805,101 @@ class DDRRT:
             return new_node
         run.schedule = sched.after_iteration(rooted)
         return new_node
+
+    # ------------------------------------------------------------------ cut probe (ours)
+    def _cut_due(self, run: _Run) -> bool:
+        """A probe is due after `sdr_cut_probe_after` · 2^k seeds of the episode (k = the
+        probes spent), while probes are left and a blocked point is known."""
+        sched = run.schedule
+        p = self.params
+        return (sched is not None and sched.outcome is SdrOutcome.RUNNING
+                and run.cut_probes < p.sdr_cut_probes and bool(run.blocked_xy)
+                and sched.used >= p.sdr_cut_probe_after * (1 << run.cut_probes))
+
+    def _section(self, cell: int, x0: float) -> np.ndarray | None:
+        """The cell's vertical cross-section at x0 as (n + 1, 2) chord ends, chords ≤
+        `sdr_cut_chord_m`; None when x0 is outside the cell's x-range."""
+        assert self.sta_map is not None
+        g = self.sta_map.cell_geom[cell]
+        xl, xr = float(g[0]), float(g[1])
+        if not xl <= x0 <= xr:
+            return None
+        t = (x0 - xl) / (xr - xl) if xr > xl else 0.0
+        y_lo = float(g[2] + t * (g[4] - g[2]))
+        y_hi = float(g[3] + t * (g[5] - g[3]))
+        n = max(1, math.ceil((y_hi - y_lo) / self.params.sdr_cut_chord_m))
+        ys = np.linspace(y_lo, y_hi, n + 1)
+        return np.column_stack([np.full(n + 1, x0), ys])
+
+    def _sections_cut(self, run: _Run, cells: list[int], x0: float) -> bool:
+        """Every chord of every cell's section at x0 blocked (one motion query per cell,
+        stopping at the first cell with a free chord)."""
+        phase, run.queries.phase = run.queries.phase, "cut_probe"
+        try:
+            for c in cells:
+                pts = self._section(c, x0)
+                if pts is not None and bool(run.queries.cross_section_free(pts).any()):
+                    return False
+            return True
+        finally:
+            run.queries.phase = phase
+
+    def _cut_probe(self, run: _Run, problem: PlanProblem) -> None:
+        """Ours (docs/ddrrt.md item 17): is the SDR window cut between the active tree and
+        its last cell? The vertical decomposition's cells are x-monotone trapezoids, so a
+        vertical line x = x0 whose every window cross-section is blocked separates the
+        window: with the tree's nodes all on one side and the last cell on the other, no
+        breach is possible and SDR fails now. x0 is the blocked chord end of this episode
+        nearest the last cell (not within a chord of a section already probed). Every chord
+        blocked leaves free gaps narrower than two chords (20 m by default) undetected: the
+        probe then calls the window cut, a conservative decision (reroute / layer change).
+        With the window cut, the same section through the layer's other cells (item 18)
+        decides whether the whole layer is cut between the forest and the goal."""
+        sched = run.schedule
+        assert sched is not None and self.sta_map is not None
+        p = self.params
+        run.cut_probes += 1
+        geom = self.sta_map.cell_geom
+        last = sched.window[-1]
+        lx_lo, lx_hi = float(geom[last, 0]), float(geom[last, 1])
+        f = run.forest
+        lo = f.tree_roots[run.active_tree]
+        hi = f.tree_roots[run.active_tree + 1] if run.active_tree + 1 < f.n_trees else f.n
+        nx = f.pose[lo:hi, X]
+        nx_lo, nx_hi = float(nx.min()), float(nx.max())
+        best: tuple[float, float, int] | None = None  # (distance to the last cell, x0, side)
+        for bx, _ in run.blocked_xy:
+            if any(abs(bx - q) < p.sdr_cut_chord_m for q in run.probed_x):
+                continue
+            if lx_lo >= bx > nx_hi:
+                cand = (lx_lo - bx, bx, 1)  # the last cell lies east of the section
+            elif lx_hi <= bx < nx_lo:
+                cand = (bx - lx_hi, bx, -1)
+            else:
+                continue
+            if best is None or cand[0] < best[0]:
+                best = cand
+        if best is None:
+            return
+        _, x0, side = best
+        run.probed_x.append(x0)
+        window = list(dict.fromkeys(sched.window + run.lateral))
+        crossing = [c for c in window if float(geom[c, 0]) <= x0 <= float(geom[c, 1])]
+        if not crossing or not self._sections_cut(run, crossing, x0):
+            return
+        run.schedule = sched.declare_cut()
+        if not p.layer_cut:
+            return
+        goal_x = float(problem.goal_xy[0])
+        all_x = f.pose[: f.n, X]
+        if not ((side > 0 and goal_x > x0 and float(all_x.max()) < x0)
+                or (side < 0 and goal_x < x0 and float(all_x.min()) > x0)):
+            return
+        sl = self.sta_map.layer_cells(run.layer)
+        others = [c for c in range(sl.start, sl.stop) if c not in crossing
+                  and float(geom[c, 0]) <= x0 <= float(geom[c, 1])]
+        if len(others) <= p.layer_cut_max_cells and self._sections_cut(run, others, x0):
+            run.layer_cut_x = x0
 
     def _sample_reached(self, run: _Run, sched: SdrSchedule, u: float, v: float) -> np.ndarray:
         """Appendix A maps the seed into TC_current; with room-behind cells (ours) the region
@@ -872,6 +998,7 @@ class DDRRT:
             run.seq = run.seq.advance()
         run.last_safe_node = run.forest.tree_roots[run.active_tree]
         run.mode = Mode.PDR
+        run.queries.phase = "pdr"
         run.bias = AdaptiveBias.start(self.params.bias_rule)
         run.schedule = None
 
@@ -884,9 +1011,17 @@ class DDRRT:
         failed = (cur, nxt) if nxt is not None else None
         if failed is not None:
             run.excluded.append(failed)
+        why = (f"the window is cut at x = {run.probed_x[-1]:.0f} m (cut probe)"
+               if sched.cut and run.probed_x else "without breaching")
         self._event(run, Event(EventKind.SDR_FAILED, run.samples,
-                                f"SDR spent {sched.used} of {sched.budget} seeds without "
-                                f"breaching {cur} → {nxt}", sched.window, run.budget))
+                                f"SDR spent {sched.used} of {sched.budget} seeds: {why} "
+                                f"{cur} → {nxt}", sched.window, run.budget))
+        if run.layer_cut_x is not None:
+            # ours (item 18): the whole layer is cut between the forest and the goal, so no
+            # route of this layer avoids the failure — B6's second step (the layer change)
+            # at once, without spending SDR episodes on the layer's other routes
+            run.schedule = None
+            return False, None
         if failed is None:
             # The window was the goal's cell alone: no transition to avoid, no reroute.
             run.schedule = None
@@ -912,6 +1047,7 @@ class DDRRT:
             run.tested_waypoints = set()
             run.bias = AdaptiveBias.start(self.params.bias_rule)
             run.mode = Mode.PDR
+            run.queries.phase = "pdr"
             run.schedule = None
             return (self.params.follow_reroutes, None if self.params.follow_reroutes
                     else PlanStatus.REROUTE)
@@ -937,10 +1073,12 @@ class DDRRT:
         run.node_sample.append(0)
         if p.use_sdr and (self.sta_map is None or not run.route):
             raise ValueError("SDR needs a map and a route (or set use_sdr=False)")
+        run.queries.phase = "start"
         if not self._point_free(run, np.array([s.x_m, s.y_m]), s.t_s):
             return run, self._result(run, PlanStatus.INVALID_START, None, clock)
         if not self._point_free(run, np.asarray(problem.goal_xy, float), s.t_s):
             return run, self._result(run, PlanStatus.INVALID_GOAL, None, clock)
+        run.queries.phase = "pdr"
         return run, None
 
     def solve_layer_change(self, problem: PlanProblem, stop: StopCondition = never_stop,
@@ -984,6 +1122,8 @@ class DDRRT:
                 if reached:
                     return self._result(run, PlanStatus.EXACT, new, clock)
                 assert run.schedule is not None
+                if p.sdr_cut_probe and self._cut_due(run):
+                    self._cut_probe(run, problem)
                 outcome = run.schedule.outcome
                 if outcome is SdrOutcome.BREACHED:
                     self._after_breach(run)
@@ -1112,24 +1252,27 @@ class DDRRT:
                                              if int(order[i]) != run.last_safe_node]
 
         def motion(a: np.ndarray, b: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
-            run.queries.checks += 1
-            run.queries.motion_checks += 1
+            run.queries.count("motion")
             if p.time_indexed:
                 return self.checker.segments_free(a, b, t0, t1)
             return self.checker.segments_free(a, b)
 
-        for node in candidates:
-            pose = f.pose[node]
-            cell = self._cell_of(run, pose[None, :2])[1]
-            if cell < 0:
-                continue
-            options = self.router.layer_changes(
-                (float(pose[X]), float(pose[Y]), float(pose[PSI])), run.alt_m, cell, goal,
-                p.turn_radius_m, p.max_flight_path_angle_rad, motion, float(pose[T]),
-                p.airspeed_mps, to_alt_m=run.climb_to_m)
-            if options:
-                return options, node
-        return [], run.last_safe_node
+        phase, run.queries.phase = run.queries.phase, "layer_change"
+        try:
+            for node in candidates:
+                pose = f.pose[node]
+                cell = self._cell_of(run, pose[None, :2])[1]
+                if cell < 0:
+                    continue
+                options = self.router.layer_changes(
+                    (float(pose[X]), float(pose[Y]), float(pose[PSI])), run.alt_m, cell, goal,
+                    p.turn_radius_m, p.max_flight_path_angle_rad, motion, float(pose[T]),
+                    p.airspeed_mps, to_alt_m=run.climb_to_m)
+                if options:
+                    return options, node
+            return [], run.last_safe_node
+        finally:
+            run.queries.phase = phase
 
     def _continue_on_layer(self, run: _Run, problem: PlanProblem, lc: LayerChange,
                            head: Continuation, stop: StopCondition,
@@ -1150,11 +1293,14 @@ class DDRRT:
         base = self._result(run, PlanStatus.LAYER_CHANGE, None, clock, head, lc)
         return replace(
             base, status=status if status is PlanStatus.EXACT else PlanStatus.LAYER_CHANGE,
-            path=path, events=base.events + res.events, route=res.route,
+            path=path, events=base.events + tuple(
+                replace(e, checks=None if e.checks is None else e.checks + base.checks)
+                for e in res.events), route=res.route,
             waypoints=res.waypoints, layer=res.layer, samples=base.samples + res.samples,
             nodes=base.nodes + res.nodes, checks=base.checks + res.checks,
             collisions=np.concatenate([base.collisions, res.collisions]),
             decision_s=base.decision_s,
+            checks_by_phase=_merge_phases(base.checks_by_phase, res.checks_by_phase),
             length_unshortened_m=None if res.length_unshortened_m is None
             else head.length_m + res.length_unshortened_m)
 
@@ -1174,6 +1320,7 @@ class DDRRT:
             if (status is PlanStatus.EXACT and self.params.shorten and (
                     excess is None or path.length_m > (1.0 + excess) * run.planned_length_m)):
                 unshortened = path.length_m
+                run.queries.phase = "shorten"
                 path = shorten(path, run.queries, turn_radius_m=self.params.turn_radius_m,
                                airspeed_mps=self.params.airspeed_mps,
                                max_checks=self.params.shorten_max_checks,
@@ -1198,7 +1345,8 @@ class DDRRT:
             forest_tree=f.tree[: f.n].copy(),
             forest_sample=np.asarray(run.node_sample[: f.n], dtype=np.int64),
             layer_change=layer_change, decision_sample=run.first_collision_sample,
-            decision_s=decision_s, length_unshortened_m=unshortened)
+            decision_s=decision_s, length_unshortened_m=unshortened,
+            checks_by_phase=tuple(sorted(run.queries.by_phase.items())))
 
     def _snapshot(self, run: _Run) -> PlannerState:
         sched = run.schedule
@@ -1220,3 +1368,11 @@ def _uses_any(route: tuple[int, ...], excluded: list[Transition]) -> bool:
     bad = {frozenset(t) for t in excluded}
     return any(frozenset((a, b)) in bad for a, b in itertools.pairwise(route))
 
+
+
+def _merge_phases(a: tuple[tuple[str, int], ...], b: tuple[tuple[str, int], ...]
+                  ) -> tuple[tuple[str, int], ...]:
+    out: dict[str, int] = dict(a)
+    for k, v in b:
+        out[k] = out.get(k, 0) + v
+    return tuple(sorted(out.items()))

@@ -6,11 +6,16 @@ many chords or layers the world looks at to answer it).
 (`layer_points_free` / `layer_segments_free`, cheaper: no altitude bookkeeping) when the world
 has it and no time-indexed answer is needed; otherwise the `CollisionChecker` protocol's 3-D
 calls with node times, so moving intruders (CPA, eqs. 2.4.4–2.4.5) are avoided.
+
+Session 3: every check is also tallied under the caller's current `phase` (the DDRRT sets
+"start", "pdr", "sdr", "cut_probe", "layer_change", "shorten"), so a run's checks can be
+broken down (`by_phase`); `cross_section_free` is the SDR cut probe's query (one motion
+query whose answer is the per-chord mask, static obstacles only).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,6 +33,8 @@ class LayerQueries:
     checks: int = 0
     point_checks: int = 0
     motion_checks: int = 0
+    phase: str = "all"
+    by_phase: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._planar = (hasattr(self.checker, "layer_segments_free")
@@ -47,10 +54,19 @@ class LayerQueries:
         """True when the 2-D per-layer API answers."""
         return self._planar
 
+    def count(self, kind: str = "motion") -> None:
+        """Count one query (`kind` "point" or "motion") under the current phase; for queries
+        a caller asks the world itself (the layer-change chords)."""
+        self.checks += 1
+        if kind == "point":
+            self.point_checks += 1
+        else:
+            self.motion_checks += 1
+        self.by_phase[self.phase] = self.by_phase.get(self.phase, 0) + 1
+
     def point(self, x_m: float, y_m: float, t_s: float | None = None) -> bool:
         """One state query."""
-        self.checks += 1
-        self.point_checks += 1
+        self.count("point")
         if self._planar:
             return bool(self.checker.layer_points_free(  # type: ignore[attr-defined]
                 np.array([[x_m, y_m]]), self._world_layer)[0])
@@ -64,8 +80,7 @@ class LayerQueries:
 
     def motion_prefix(self, xy: np.ndarray, t_s: np.ndarray | None = None) -> int:
         """One motion query; the number of chords free from the start (n when all are)."""
-        self.checks += 1
-        self.motion_checks += 1
+        self.count("motion")
         if self._planar:
             ok = self.checker.layer_segments_free(  # type: ignore[attr-defined]
                 xy[:-1], xy[1:], self._world_layer)
@@ -79,3 +94,19 @@ class LayerQueries:
         ok = np.asarray(ok, bool)
         bad = np.flatnonzero(~ok)
         return int(bad[0]) if bad.size else int(ok.size)
+
+    def cross_section_free(self, xy: np.ndarray) -> np.ndarray:
+        """One motion query along the polyline `xy` (n + 1, 2) against the static obstacles
+        (sensed prisms included, intruders not: a cut by a moving aircraft is not a wall);
+        the answer is the (n,) per-chord mask the world computes anyway (True = the chord
+        is free), not only the first blocked chord. Counted once, as every motion query."""
+        self.count("motion")
+        if hasattr(self.checker, "layer_segments_free") and hasattr(self.checker,
+                                                                     "layer_points_free"):
+            ok = self.checker.layer_segments_free(  # type: ignore[attr-defined]
+                xy[:-1], xy[1:], self._world_layer)
+        else:
+            z = np.full((xy.shape[0], 1), self.alt_amsl_m)
+            xyz = np.hstack([xy, z])
+            ok = self.checker.segments_free(xyz[:-1], xyz[1:])
+        return np.asarray(ok, bool)

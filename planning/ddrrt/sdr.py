@@ -20,7 +20,9 @@ Appendix A, restated (one iteration = one seed):
 
 `SdrSchedule` holds only this bookkeeping (cell window, index, the scheduling flag, the budget
 used); the planner does the geometry. A schedule *succeeds* once TC_current is the last cell of
-the window (the tree breached into the next cell) and *fails* when the budget is spent (B5).
+the window (the tree breached into the next cell) and *fails* when the budget is spent (B5),
+or — ours, session 3 — when the planner has shown the window cut between the tree and its
+last cell (`declare_cut`, the cut probe of docs/ddrrt.md item 17).
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ class SdrSchedule:
     new_tree_growth: bool = False  # Appendix A initialises it false
     used: int = 0
     trees_rooted: int = 0
+    cut: bool = False  # ours: the window is shown cut (no breach possible), SDR failed
 
     def __post_init__(self) -> None:
         if len(self.window) < 1:
@@ -86,7 +89,7 @@ class SdrSchedule:
     def outcome(self) -> SdrOutcome:
         if self.i_seq >= self.i_seq_max and self.trees_rooted > 0:
             return SdrOutcome.BREACHED
-        if self.used >= self.budget:
+        if self.cut or self.used >= self.budget:
             return SdrOutcome.FAILED
         return SdrOutcome.RUNNING
 
@@ -99,3 +102,8 @@ class SdrSchedule:
         return replace(self, i_seq=i_seq, used=self.used + 1,
                        trees_rooted=self.trees_rooted + int(rooted_new_tree),
                        new_tree_growth=i_seq < self.i_seq_max)
+
+    def declare_cut(self) -> SdrSchedule:
+        """The window is cut between the active tree and its last cell: SDR has failed with
+        `used` seeds of the budget spent (ours; the source only fails on the budget)."""
+        return replace(self, cut=True)

@@ -92,7 +92,8 @@ def _experiment(args: argparse.Namespace) -> int:
         case = replace(case, step_s=2.0)  # the source's time-bounded growth
         res = ex.ddrrt_example(out, case, args.seed, clock, "fig47",
                                overrides={"budget_base": BudgetBase.TOTAL,
-                                          "sdr_turn_disc_cap": None})
+                                          "sdr_turn_disc_cap": None,
+                                          "sdr_cut_probe": False})
     else:
         dem = _dem(args.dem)
         if dem is None:

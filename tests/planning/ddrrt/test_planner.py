@@ -100,7 +100,9 @@ def test_obstructed_waypoint_keeps_only_the_goal_and_sdr_starts_at_50(
 
 def test_portal_block_fails_sdr_and_reroutes_around_the_failed_transition(
         portal_case: ex.Case) -> None:
-    _, res = _solve(portal_case, 1, budget_base=BudgetBase.TOTAL, sdr_turn_disc_cap=None)
+    # the source's B5 (the budget spent): the cut probe (ours, item 17) off
+    _, res = _solve(portal_case, 1, budget_base=BudgetBase.TOTAL, sdr_turn_disc_cap=None,
+                    sdr_cut_probe=False)
     assert res.status is PlanStatus.EXACT
     failed = [e for e in res.events if e.kind is EventKind.SDR_FAILED]
     reroutes = [e for e in res.events if e.kind is EventKind.REROUTE]

@@ -1,0 +1,121 @@
+"""Session-3 DDRRT changes (issue 5 performance): the SDR cut probe (docs/ddrrt.md item 17),
+the layer cut that sends B6 to the layer change at once (item 18), and the per-phase check
+accounting."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from planning import experiments as ex
+from planning.ddrrt import DDRRT, EventKind
+from planning.ddrrt.queries import LayerQueries
+from planning.ddrrt.routing import RoutesRouter
+from planning.ddrrt.sdr import SdrOutcome, SdrSchedule
+from planning.protocols import PlanStatus
+
+
+@pytest.fixture(scope="module")
+def wall() -> ex.Case:
+    return ex.wall_case()
+
+
+def _solve(case: ex.Case, seed: int, **over: object):  # type: ignore[no-untyped-def]
+    return DDRRT(case.sta_map, case.world(), case.ddrrt_params(**over), seed=seed,
+                 router=RoutesRouter(case.sta_map)).solve(case.problem(), clock=time.perf_counter)
+
+
+def _kinds(res) -> list[EventKind]:  # type: ignore[no-untyped-def]
+    return [e.kind for e in res.events]
+
+
+def test_declare_cut_fails_the_schedule_without_spending_the_budget() -> None:
+    s = SdrSchedule((1, 3), 276)
+    for _ in range(12):
+        s = s.after_iteration(False)
+    assert s.outcome is SdrOutcome.RUNNING
+    c = s.declare_cut()
+    assert c.outcome is SdrOutcome.FAILED and c.used == 12 and c.budget == 276
+    # a breach already made wins over a cut declared afterwards
+    b = SdrSchedule((1, 3), 10, i_seq=1, trees_rooted=1).declare_cut()
+    assert b.outcome is SdrOutcome.BREACHED
+
+
+def test_cross_section_query_counts_once_with_the_per_chord_mask(wall: ex.Case) -> None:
+    q = LayerQueries(wall.world(), 0, 450.0, time_indexed=False)
+    q.phase = "cut_probe"
+    ys = np.linspace(50.0, 1950.0, 191)
+    across_wall = np.column_stack([np.full(ys.size, 5000.0), ys])
+    across_free = np.column_stack([np.full(ys.size, 2000.0), ys])
+    assert not q.cross_section_free(across_wall).any()  # the unmapped wall cuts cell 1
+    assert q.cross_section_free(across_free).all()
+    assert q.checks == 2 and q.motion_checks == 2 and q.by_phase == {"cut_probe": 2}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_wall_cut_goes_to_the_layer_change_at_once(wall: ex.Case, seed: int) -> None:
+    res = _solve(wall, seed)
+    kinds = _kinds(res)
+    assert res.status is PlanStatus.EXACT and res.layer == 1
+    failed = next(e for e in res.events if e.kind is EventKind.SDR_FAILED)
+    assert "cut probe" in failed.detail
+    # the first decision is the layer change itself: no in-layer reroute is tried
+    assert EventKind.REROUTE not in kinds
+    assert kinds.index(EventKind.LAYER_CHANGE) == kinds.index(EventKind.SDR_FAILED) + 1
+    assert res.checks < 100
+    phases = dict(res.checks_by_phase)
+    assert sum(phases.values()) == res.checks
+    assert 1 <= phases["cut_probe"] <= 2 * 3  # the window's cell, then the layer's other
+    dense = res.path.sample(5.0)
+    assert ex.curvature_ok(dense[:, :2], wall.turn_radius_m)
+    assert wall.truth_clearance_m(dense[:, :2], dense[:, 2]) >= wall.radius_m - 1.0 - 1e-6
+
+
+def test_source_rule_spends_the_whole_budget_on_the_wall(wall: ex.Case) -> None:
+    cut = _solve(wall, 0)
+    src = _solve(wall, 0, sdr_cut_probe=False)
+    failed = next(e for e in src.events if e.kind is EventKind.SDR_FAILED)
+    assert failed.budget is not None
+    assert f"{failed.budget.branches} of {failed.budget.branches}" in failed.detail
+    assert EventKind.REROUTE in _kinds(src)  # B6 tries the layer's other route first
+    assert "cut_probe" not in dict(src.checks_by_phase)
+    assert src.status is PlanStatus.EXACT and src.layer == 1
+    assert cut.checks * 5 < src.checks
+
+
+def test_window_cut_without_layer_cut_reroutes(wall: ex.Case) -> None:
+    res = _solve(wall, 0, layer_cut=False)
+    kinds = _kinds(res)
+    failed = [e for e in res.events if e.kind is EventKind.SDR_FAILED]
+    assert "cut probe" in failed[0].detail
+    assert EventKind.REROUTE in kinds  # the layer's other route (above the box) is tried
+    assert res.status is PlanStatus.EXACT and res.layer == 1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_no_cut_is_declared_around_a_box_that_leaves_room(seed: int) -> None:
+    case = ex.academic_case("waypoint")  # a 600 m box on a waypoint of a wide cell
+    res = _solve(case, seed)
+    assert res.status is PlanStatus.EXACT
+    assert not any("cut probe" in e.detail for e in res.events)
+    n_sdr = sum(1 for e in res.events if e.kind is EventKind.ENTER_SDR)
+    assert dict(res.checks_by_phase).get("cut_probe", 0) <= 3 * n_sdr
+
+
+def test_cut_probe_is_deterministic(wall: ex.Case) -> None:
+    a, b = _solve(wall, 4), _solve(wall, 4)
+    assert a.checks == b.checks and a.samples == b.samples
+    assert np.array_equal(a.forest_xy, b.forest_xy)
+    assert [e.detail for e in a.events] == [e.detail for e in b.events]
+    assert a.checks_by_phase == b.checks_by_phase
+
+
+def test_events_carry_the_checks_spent(wall: ex.Case) -> None:
+    res = _solve(wall, 0)
+    counts = [e.checks for e in res.events]
+    assert all(c is not None for c in counts)
+    assert counts == sorted(counts)  # type: ignore[type-var]
+    assert math.isfinite(res.decision_s or math.nan)

@@ -48,6 +48,7 @@ from daemon.obstacles import (
     CELL_Z_M,
     PAD_Z_M,
     ObstacleField,
+    PointMemory,
     accounted_mask,
     nearest_layer,
 )
@@ -60,7 +61,6 @@ MODE_AUTO = 10
 MODE_RTL = 11
 MODE_LOITER = 12
 MAV_CMD_DO_REPOSITION = 192
-OBSTACLE_MEMORY_S = 30.0
 THREAT_CLEAR_S = 3.0
 THREAT_WATCH_PERIOD_S = 0.05  # the contact monitor runs at 20 Hz ...
 THREAT_WATCH_MIN_S = 0.01  # ... and at once (≤ 100 Hz) when a new contact arrives
@@ -214,7 +214,7 @@ class Daemon:
         self._mission_id_verified = 0
         self.geo: Geo | None = Geo(sta_map.frame) if sta_map is not None else None
         self.tracker: IntruderTracker | None = None
-        self.obstacles: deque[ObstaclePoint] = deque(maxlen=5000)
+        self.obstacles = PointMemory(memory_s=cfg.supervisor.obstacle_memory_s)
         self._events: queue.Queue[Any] = queue.Queue()
         self._transfer: Download | MissionRevision | None = None
         self._revision_decision: sv.PlannerDecision | None = None
@@ -536,13 +536,11 @@ class Daemon:
         the aircraft's layer changed, and for the monitor at most every FIELD_REBUILD_S (or
         5 × the last build's cost, so building takes ≤ 20 % of a core) while contacts
         stream in (`fresh`: whenever they changed — plans, fallbacks)."""
-        while self.obstacles and now - self.obstacles[0].received_s > OBSTACLE_MEMORY_S:
-            self.obstacles.popleft()
+        self.obstacles.expire(now)
         pose = pose or self._pose()
         layer = nearest_layer(self._map, pose.alt_amsl_m) if pose is not None else None
         obs = self.obstacles
-        key = (len(obs), obs[0].received_s if obs else None, obs[-1].received_s if obs
-               else None, id(obs[-1]) if obs else None, layer)
+        key = (obs.version, layer)
         stale = self._field is None or key != self._field_key
         if stale and not fresh and self._field is not None and len(self._field.points) and \
                 now - self._field_built_s < max(FIELD_REBUILD_S, 5.0 * self._field_cost_s *
@@ -552,7 +550,7 @@ class Daemon:
         if stale:
             self._field_built_s = now
             t0 = time.perf_counter()
-            pts = np.array([[o.x_m, o.y_m, o.alt_amsl_m] for o in obs]).reshape(-1, 3)
+            pts = obs.xyz()
             self._field = ObstacleField.build(pts, sta_map=self._map, layer=layer,
                                               grow_m=self.grow_m)
             self._field_cost_s = time.perf_counter() - t0

@@ -64,6 +64,9 @@ class SupervisorSection:
     # ... and for this long however far a revision's own route promises progress later:
     # bounds the thrash of detours and layer changes around an obstacle over the goal
     progress_hard_timeout_s: float = 120.0
+    # sensed obstacle points are remembered this long after they were last seen (static
+    # obstacles; intruders are tracked apart)
+    obstacle_memory_s: float = 300.0
     # without a map: plan on a local map of the sensed prisms (source V-3-6) instead of
     # falling back at the first threat
     no_map_planning: bool = False
@@ -147,7 +150,8 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
                 "letters, digits, '-' or '_' (it is a zenoh key chunk)"),
 }
 for _name in fields(SupervisorSection):
-    if _name.name.endswith("_timeout_s") or _name.name == "fallback_hold_s":
+    if _name.name.endswith("_timeout_s") or _name.name in ("fallback_hold_s",
+                                                             "obstacle_memory_s"):
         CHECKS[f"supervisor.{_name.name}"] = (_positive, "> 0")
 
 

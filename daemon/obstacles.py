@@ -23,6 +23,7 @@ Pure and vectorised (numpy, shapely).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -193,6 +194,76 @@ class ObstacleField:
         return frozenset(map(tuple, self.keys.tolist()))
 
 
+class PointMemory:
+    """The sensed obstacle points the daemon remembers: one per `key_m` cube (the latest
+    point to fall in it), kept for `memory_s` after it was last seen, at most `capacity`
+    (the least recently seen dropped first).
+
+    Obstacles under the detection sheet are static (intruders are tracked apart): a surface
+    seen once stays where it was, so it is remembered for minutes, not the 30 s of session 2
+    (an aircraft that flew a detour around a hidden dome came back to it having forgotten
+    it). A sensor streaming ~250 points/s per obstacle repeats itself: the `key_m` cubes
+    bound the memory by the sensed surface's size, not by time × rate, and move a point by
+    less than √3·`key_m` (17 m at 10 m), far below the 50 m grid of the prisms."""
+
+    def __init__(self, *, memory_s: float = 300.0, key_m: float = 10.0,
+                 capacity: int = 20_000) -> None:
+        if not (memory_s > 0 and key_m > 0 and capacity > 0):
+            raise ValueError(f"PointMemory needs memory_s, key_m, capacity > 0, got "
+                             f"{memory_s!r}, {key_m!r}, {capacity!r}")
+        self.memory_s, self.key_m, self.capacity = float(memory_s), float(key_m), capacity
+        self._points: dict[tuple[int, int, int], Any] = {}  # insertion order: last seen
+        self.version = 0  # bumped on every change (the field's rebuild key)
+
+    def _key(self, p: Any) -> tuple[int, int, int]:
+        k = self.key_m
+        return (math.floor(p.x_m / k), math.floor(p.y_m / k), math.floor(p.alt_amsl_m / k))
+
+    def extend(self, points: Iterable[Any]) -> None:
+        """Remember `points` (objects with x_m, y_m, alt_amsl_m, received_s)."""
+        d = self._points
+        n = 0
+        for p in points:
+            key = self._key(p)
+            d.pop(key, None)
+            d[key] = p
+            n += 1
+        while len(d) > self.capacity:
+            del d[next(iter(d))]
+        if n:
+            self.version += 1
+
+    def append(self, point: Any) -> None:
+        self.extend((point,))
+
+    def expire(self, now_s: float) -> None:
+        """Forget the points last seen more than `memory_s` before `now_s`."""
+        d = self._points
+        dropped = False
+        while d:
+            key = next(iter(d))
+            if now_s - d[key].received_s <= self.memory_s:
+                break
+            del d[key]
+            dropped = True
+        if dropped:
+            self.version += 1
+
+    def xyz(self) -> np.ndarray:
+        """(N, 3) the remembered points (x_m, y_m, alt_amsl_m), least recently seen first."""
+        pts = self._points.values()
+        return np.array([(p.x_m, p.y_m, p.alt_amsl_m) for p in pts], dtype=float).reshape(-1, 3)
+
+    def __len__(self) -> int:
+        return len(self._points)
+
+    def __iter__(self) -> Any:
+        return iter(self._points.values())
+
+    def __bool__(self) -> bool:
+        return bool(self._points)
+
+
 def accounted_mask(points: np.ndarray, accounted: Iterable[tuple[int, int, int]],
                    cell_m: float = CELL_M, cell_z_m: float = CELL_Z_M) -> np.ndarray:
     """(N,) bool: the point's grid cell is one a verified revision was planned around."""
@@ -205,5 +276,5 @@ def accounted_mask(points: np.ndarray, accounted: Iterable[tuple[int, int, int]]
 
 
 __all__ = ["CELL_M", "CELL_Z_M", "PAD_Z_M", "FieldSummary", "ObstacleField", "ObstaclePrism",
-           "accounted_mask", "cell_boxes", "cell_keys", "explained_by_map", "nearest_layer",
-           "prisms_from_cells", "segments_hit_boxes"]
+           "PointMemory", "accounted_mask", "cell_boxes", "cell_keys", "explained_by_map",
+           "nearest_layer", "prisms_from_cells", "segments_hit_boxes"]

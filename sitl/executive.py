@@ -94,7 +94,7 @@ class SimConfig:
     sheet: DetectionSheet = field(default_factory=DetectionSheet)
     noise: SensorNoise = field(default_factory=SensorNoise)
     sensor_seed: int = 0
-    max_points_per_obstacle: int = 8
+    max_points_per_obstacle: int = 128
     adsb_range_m: float = 20_000.0
 
     def __post_init__(self) -> None:

@@ -314,7 +314,7 @@ def scenario_from_dict(data: dict[str, Any], source: str, base: Path) -> Scenari
         "enabled": sens.flag("enabled", True),
         "terrain_contacts": sens.flag("terrain_contacts", True),
         "seed": sens.integer("seed", seed, 0, 2**63 - 1),
-        "max_points_per_obstacle": sens.integer("max_points_per_obstacle", 8, 0, 1000),
+        "max_points_per_obstacle": sens.integer("max_points_per_obstacle", 128, 0, 1000),
     }
     for key, default, lo, hi in (("rate_hz", 2.0, 0.0, 100.0), ("terrain_rate_hz", 1.0, 0.0, 50.0),
                                  ("adsb_rate_hz", 2.0, 0.0, 50.0), ("fov_deg", 210.0, 1.0, 360.0),

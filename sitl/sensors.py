@@ -4,10 +4,16 @@ Detection sheet (dissertation V-3-6, Figure 56): a 210° field of view centred o
 ±15° in elevation and a 0.5 nm (926 m) range. Here the sheet is heading-stabilised (azimuth
 from the heading, elevation from the horizontal, as on a gimballed radar), so a banked turn
 does not sweep it into the ground. Inside it the sensor reports, per hidden obstacle, the
-obstacle's closest surface point and up to `max_points_per_obstacle` more wall points that
-face the aircraft (each obstacle is its own occluder; obstacles do not hide one another;
-points behind the raw terrain are hidden when the terrain is given), and optionally terrain
-points where a fan of rays first meets the raw DEM. Points are encoded as
+obstacle's closest surface point and the **first return of each bin** of the sheet (5° of
+azimuth × 10° of elevation by default, as the 72 sectors of OBSTACLE_DISTANCE): the nearest
+wall point facing the aircraft in that bin, up to `max_points_per_obstacle` of them, nearest
+first (each obstacle is its own occluder; obstacles do not hide one another; points behind
+the raw terrain are hidden when the terrain is given), and optionally terrain points where a
+fan of rays first meets the raw DEM. Session 1's sensor reported the closest point and the
+8 wall points nearest to the aircraft instead: all within a few metres of the closest point,
+so a leg that entered a large obstacle away from its closest point (a 1.5 km dome met at an
+angle) showed no contact near the leg until the aircraft was almost there (campaign case
+st_helens 38 flew 40 s straight into a dome 435 m ahead). Points are encoded as
 OBSTACLE_DISTANCE_3D records (`sitl.contacts.ObstacleContact`) in MAV_FRAME_BODY_FRD using
 the full attitude at the scan instant (the receiver rotates them back with ATTITUDE).
 `obstacle_id` is the obstacle's id (≥ 1); terrain points carry `TERRAIN_OBSTACLE_ID`.
@@ -41,6 +47,13 @@ class DetectionSheet:
     elevation_half_rad: float = math.radians(15.0)
     range_m: float = 0.5 * NAUTICAL_MILE_M
     min_range_m: float = 1.0
+    azimuth_bins: int = 42  # 5° each over the 210°: one first return per bin and obstacle
+    elevation_bins: int = 3  # 10° each over the ±15°
+
+    def __post_init__(self) -> None:
+        if self.azimuth_bins < 1 or self.elevation_bins < 1:
+            raise ValueError(f"sheet bins must be >= 1, got {self.azimuth_bins} × "
+                             f"{self.elevation_bins}")
 
 
 @dataclass(frozen=True)
@@ -153,29 +166,51 @@ def line_of_sight(pose: OwnPose, rel_enu: np.ndarray, terrain: TerrainTruth,
     return ~np.any(np.nan_to_num(h, nan=-np.inf) > z, axis=1)
 
 
-def _nearest_visible(pose: OwnPose, rel_sorted: np.ndarray, terrain: TerrainTruth | None,
-                     count: int) -> list[np.ndarray]:
-    """The first `count` of the distance-sorted points that the terrain does not hide
-    (line of sight tested in chunks, nearest first; at most `MAX_LOS_CHUNKS` chunks, so a
-    wall hidden behind a ridge costs a bounded time)."""
-    if terrain is None:
-        return [rel_sorted[:count]]
-    out: list[np.ndarray] = []
-    found = 0
-    chunk = max(4 * count, 16)
-    for start in range(0, min(len(rel_sorted), MAX_LOS_CHUNKS * chunk), chunk):
-        block = rel_sorted[start:start + chunk]
-        vis = block[line_of_sight(pose, block, terrain)]
-        out.append(vis[:count - found])
-        found += len(out[-1])
-        if found >= count:
+def sheet_bins(pose: OwnPose, rel_enu: np.ndarray, sheet: DetectionSheet) -> np.ndarray:
+    """(N,) int bin index (azimuth-major) of relative ENU vectors inside the sheet."""
+    e, n, u = rel_enu[:, 0], rel_enu[:, 1], rel_enu[:, 2]
+    az = (np.arctan2(e, n) - pose.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+    el = np.arctan2(u, np.hypot(e, n))
+    ia = np.clip(((az / sheet.fov_rad + 0.5) * sheet.azimuth_bins).astype(np.int64), 0,
+                 sheet.azimuth_bins - 1)
+    ie = np.clip(((el / (2 * sheet.elevation_half_rad) + 0.5) * sheet.elevation_bins
+                  ).astype(np.int64), 0, sheet.elevation_bins - 1)
+    return ia * sheet.elevation_bins + ie
+
+
+def _first_returns(pose: OwnPose, rel: np.ndarray, sheet: DetectionSheet,
+                   terrain: TerrainTruth | None, count: int) -> np.ndarray:
+    """The first return of each sheet bin among the wall points `rel` (M, 3), nearest first,
+    at most `count`: per bin, the nearest point the terrain does not hide (line of sight
+    tested for at most `MAX_LOS_CHUNKS` rounds of one candidate per bin, so a wall hidden
+    behind a ridge costs a bounded time)."""
+    if count <= 0 or len(rel) == 0:
+        return np.zeros((0, 3))
+    r2 = np.einsum("ij,ij->i", rel, rel)
+    order = np.lexsort((r2, sheet_bins(pose, rel, sheet)))
+    rel, bins = rel[order], sheet_bins(pose, rel[order], sheet)
+    start = np.flatnonzero(np.r_[True, bins[1:] != bins[:-1]])  # each bin's nearest row
+    end = np.r_[start[1:], len(bins)]
+    cand = start.copy()
+    found = np.zeros(len(start), dtype=bool)
+    for _ in range(MAX_LOS_CHUNKS if terrain is not None else 1):
+        todo = np.flatnonzero(~found & (cand < end))
+        if todo.size == 0:
             break
-    return out
+        if terrain is None:
+            found[todo] = True
+            break
+        vis = line_of_sight(pose, rel[cand[todo]], terrain)
+        found[todo[vis]] = True
+        cand[todo[~vis]] += 1
+    hits = rel[cand[found]]
+    hits = hits[np.argsort(np.einsum("ij,ij->i", hits, hits), kind="stable")]
+    return hits[:count]
 
 
 def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: SurfaceSamples,
                     sheet: DetectionSheet, noise: SensorNoise, rng: np.random.Generator,
-                    *, max_points_per_obstacle: int = 8,
+                    *, max_points_per_obstacle: int = 128,
                     terrain: TerrainTruth | None = None) -> list[ObstacleContact]:
     """Contacts with hidden obstacles inside the sheet (closest point first, per obstacle);
     with `terrain`, points hidden behind the terrain are not reported."""
@@ -202,8 +237,8 @@ def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: Surf
             rel = rel[facing]
             rel = rel[in_sheet(pose, rel, sheet)]
             if len(rel):
-                rel = rel[np.argsort(np.einsum("ij,ij->i", rel, rel), kind="stable")]
-                chosen.extend(_nearest_visible(pose, rel, terrain, max_points_per_obstacle))
+                chosen.append(_first_returns(pose, rel, sheet, terrain,
+                                             max_points_per_obstacle))
         if chosen:
             block = np.concatenate(chosen)
             rels.append(block)

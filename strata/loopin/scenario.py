@@ -47,6 +47,7 @@ SUPERVISOR_KEYS = {"fallback": str, "climb_m": float, "r_safe_m": float,
                    "upload_timeout_s": float, "resume_timeout_s": float,
                    "fallback_hold_s": float, "planner_budget_s": float,
                    "progress_timeout_s": float, "progress_hard_timeout_s": float,
+                   "obstacle_memory_s": float,
                    "no_map_planning": bool,
                    "layer_change_after": int}
 FAULT_KEYS = ("drop_p", "duplicate_p", "reorder_p", "delay_s", "jitter_s")

@@ -18,6 +18,7 @@ from sitl.sensors import (
     sense_intruders,
     sense_obstacles,
     sense_terrain,
+    sheet_bins,
 )
 from sitl.truth import ObjectKind, TruthMonitor
 from sitl.world import Intruder, LocalFrame, Obstacle, TerrainSampling, TerrainTruth
@@ -270,6 +271,36 @@ def test_detection_sheet_limits_fov_and_range() -> None:
         az = math.degrees(math.atan2(cx, cy)) - 90.0
         assert (obs.obstacle_id in got) == (abs(az) <= 105.0)
     assert 5 not in got and 7 not in got
+
+
+def test_the_sheet_returns_the_first_wall_point_of_every_bin_not_only_near_the_closest() -> None:
+    """A 500 m-radius obstacle met at an angle: heading east along y = 0, the leg enters it at
+    (343, 0) while its closest point is ~260 m away from there, 27° right of the nose. The
+    wall where the leg enters must be reported (campaign st_helens case 38 flew into a dome
+    whose only contacts were around its closest point)."""
+    dome = Obstacle("dome", 3, 0.0, 3000.0, center_m=(700.0, -350.0), radius_m=500.0)
+    pose = OwnPose(0.0, 0.0, 0.0, 400.0, 0.0, 0.0, math.radians(90.0))
+    sheet = DetectionSheet()
+    got = sense_obstacles(pose, (dome,), SurfaceSamples.build((dome,)), sheet, EXACT,
+                          np.random.default_rng(0))
+    ned = np.array([[c.x_m, c.y_m, c.z_m] for c in got]) @ ned_to_body_frd(
+        0.0, 0.0, pose.yaw_rad)
+    rel = np.column_stack([ned[:, 1], ned[:, 0], -ned[:, 2]])
+    entry = np.array([700.0 - math.sqrt(500.0**2 - 350.0**2), 0.0, 0.0])
+    assert float(np.min(np.linalg.norm(rel - entry, axis=1))) < 15.0
+    # one return per bin (the closest point may repeat its bin's), all on the wall, all in
+    # the sheet, nearest first after the closest point
+    bins = sheet_bins(pose, rel[1:], sheet)
+    assert len(np.unique(bins)) == len(bins) > 20
+    p = rel + np.array([0.0, 0.0, 400.0])
+    assert all(abs(dome.signed_distance_at(*q)) < 1e-6 for q in p)
+    r = np.linalg.norm(rel[1:], axis=1)
+    assert np.all(np.diff(r) >= -1e-9)
+    # the cap keeps the nearest
+    few = sense_obstacles(pose, (dome,), SurfaceSamples.build((dome,)), sheet, EXACT,
+                          np.random.default_rng(0), max_points_per_obstacle=5)
+    assert len(few) == 6 and [c.range_m for c in few[1:]] == pytest.approx(
+        sorted(float(x) for x in r)[:5])
 
 
 def test_seeded_sensor_noise_repeats_and_differs_by_seed() -> None:

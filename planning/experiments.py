@@ -16,6 +16,8 @@ the collision world and of the map's inflation.
   route through it and an unmapped box on a waypoint in the middle of the route.
 - `wall_case()`: two layers; an unmapped wall across the lower layer (every lower route is
   blocked) so the DDRRT must climb to the upper one.
+- `canyon_wall_case(dem)`: the same on the real Grand Canyon map: the plateau problem on
+  1400–1600 m under a 1600–1800 m layer, an unmapped wall across the whole lower layer.
 - `easy_case()`: the DESIGN.md OMPL anchor: 10 km world, four boxes, no surprise.
 - `jacksboro_case()`: the `strata demo` map (embedded Jacksboro DEM), a 3 km leg inside one
   long cell narrower than the turn radius, an unmapped 30 m mast half-way (the SDR window of
@@ -215,6 +217,44 @@ def plateau_case(dem_path: str | Path) -> Case:
     """The open Grand Canyon layer 1400–1600 m AMSL (263 km² free) at 25 m/s, R = 100 m."""
     return canyon_case(dem_path, (1400.0, 1600.0), airspeed_mps=25.0, turn_radius_m=100.0,
                        name="canyon_plateau")
+
+
+def canyon_wall_case(dem_path: str | Path, wall_top_m: float = 1560.0,
+                     wall_width_m: float = 200.0, tilt_deg: float = 0.0,
+                     radius_m: float = 30.0) -> Case:
+    """The plateau problem of `plateau_case` (Grand Canyon 1400–1600 m AMSL, 25 m/s, R = 100
+    m, the same start and goal) on a two-layer map (1400–1600 and 1600–1800 m), with an
+    unmapped wall `wall_width_m` thick, from the ground up to `wall_top_m`, across the whole
+    domain through the middle of the start–goal segment, perpendicular to it (turned by
+    `tilt_deg`): every route of the lower layer crosses it, the upper layer is free above
+    it, so only a climb gets through (the real-terrain layer-change world, session 3)."""
+    import sta_maps
+    from sta_maps.terrain import read_dem
+
+    m = sta_maps.build(read_dem(dem_path), [(1400.0, 1600.0), (1600.0, 1800.0)],
+                       radius_m=radius_m)
+    alt = 1500.0
+    start_cell, goal_cell = _canyon_endpoints(m)
+    start = m.cell_centroid[start_cell]
+    goal = tuple(float(v) for v in m.cell_centroid[goal_cell])
+    route, wp = _planned_route(m, 0, start, goal, alt, radius_m, simplify="visibility")
+    mid = 0.5 * (start + np.asarray(goal))
+    d = np.asarray(goal) - start
+    ang = math.atan2(float(d[1]), float(d[0])) + math.pi / 2 + math.radians(tilt_deg)
+    xmin, ymin, xmax, ymax = m.domain
+    half = math.hypot(xmax - xmin, ymax - ymin)
+    u = np.array([math.cos(ang), math.sin(ang)])
+    line = shapely.LineString([mid - half * u, mid + half * u])
+    wall = shapely.intersection(line.buffer(0.5 * wall_width_m, cap_style="flat"),
+                                shapely.box(xmin, ymin, xmax, ymax))
+    st = AircraftState(float(start[0]), float(start[1]), alt, _heading(start, wp[1]), 0.0)
+    name = "canyon_wall" if tilt_deg == 0.0 else f"canyon_wall_tilt{tilt_deg:g}"
+    return Case(name, m, 0, st, (goal[0], goal[1]), route, wp[1:],
+                (Unmapped(wall, 0.0, wall_top_m),), radius_m, airspeed_mps=25.0,
+                turn_radius_m=100.0, goal_tol_m=50.0,
+                description=f"Grand Canyon 1400–1600 m under a free 1600–1800 m layer, an "
+                            f"unmapped {wall_width_m:.0f} m wall (top {wall_top_m:.0f} m) "
+                            "across the whole layer half-way")
 
 
 def _point_along(wp: np.ndarray, frac: float) -> np.ndarray:

@@ -190,6 +190,10 @@ class DdrrtParams:
     # cell of the layer (≤ `layer_cut_max_cells` queries) all blocked, with the goal beyond
     # it ⇒ no route of the layer can cross it: B6 goes to the layer change at once.
     sdr_cut_probe: bool = True
+    # Corridor waypoints (ours, session 3): a reroute's or a layer change's route is
+    # followed through its string-pulled waypoints (`MapRouter.corridor_waypoints`, by the
+    # map alone) instead of every centroid and portal midpoint; False: the source's.
+    corridor_waypoints: bool = True
     sdr_cut_probe_after: int = 12
     sdr_cut_probes: int = 3
     sdr_cut_chord_m: float = 10.0
@@ -358,6 +362,13 @@ class DDRRT:
     def _geom(self, cells: tuple[int, ...]) -> np.ndarray:
         assert self.sta_map is not None
         return self.sta_map.cell_geom[list(cells)]
+
+    def _route_waypoints(self, route: tuple[int, ...]) -> np.ndarray:
+        """The waypoints PDR follows along a new route (corridor-pulled when asked)."""
+        assert self.router is not None
+        if self.params.corridor_waypoints and isinstance(self.router, MapRouter):
+            return self.router.corridor_waypoints(route)
+        return self.router.waypoints(route)
 
     def _arc_key(self, node: int, ext: Extension) -> tuple[int, int] | None:
         """Cache key of a max-rate turn (or a straight along the heading) leaving `node`:
@@ -850,11 +861,13 @@ class DDRRT:
         vertical line x = x0 whose every window cross-section is blocked separates the
         window: with the tree's nodes all on one side and the last cell on the other, no
         breach is possible and SDR fails now. x0 is the blocked chord end of this episode
-        nearest the last cell (not within a chord of a section already probed). Every chord
-        blocked leaves free gaps narrower than two chords (20 m by default) undetected: the
-        probe then calls the window cut, a conservative decision (reroute / layer change).
-        With the window cut, the same section through the layer's other cells (item 18)
-        decides whether the whole layer is cut between the forest and the goal."""
+        nearest the tree's front, beyond every node of the active tree (not within a chord
+        of a section already probed). Every chord blocked leaves free gaps narrower than two
+        chords (20 m by default) undetected: the probe then calls the window cut, a
+        conservative decision (reroute / layer change). With the window's sections cut and
+        the goal beyond x0, the same section through the layer's other cells (item 18)
+        decides whether the whole layer is cut between the forest and the goal — also when
+        x0 lies inside the window's last cell."""
         sched = run.schedule
         assert sched is not None and self.sta_map is not None
         p = self.params
@@ -867,39 +880,44 @@ class DDRRT:
         hi = f.tree_roots[run.active_tree + 1] if run.active_tree + 1 < f.n_trees else f.n
         nx = f.pose[lo:hi, X]
         nx_lo, nx_hi = float(nx.min()), float(nx.max())
-        best: tuple[float, float, int] | None = None  # (distance to the last cell, x0, side)
+        all_x = f.pose[: f.n, X]
+        goal_x = float(problem.goal_xy[0])
+        # (distance from the tree's front, x0, window cut decides SDR, layer cut possible)
+        best: tuple[float, float, bool, bool] | None = None
         for bx, _ in run.blocked_xy:
             if any(abs(bx - q) < p.sdr_cut_chord_m for q in run.probed_x):
                 continue
-            if lx_lo >= bx > nx_hi:
-                cand = (lx_lo - bx, bx, 1)  # the last cell lies east of the section
-            elif lx_hi <= bx < nx_lo:
-                cand = (bx - lx_hi, bx, -1)
+            if bx > nx_hi:
+                front, window_ok = bx - nx_hi, lx_lo >= bx
+                layer_ok = goal_x > bx and float(all_x.max()) < bx
+            elif bx < nx_lo:
+                front, window_ok = nx_lo - bx, lx_hi <= bx
+                layer_ok = goal_x < bx and float(all_x.min()) > bx
             else:
                 continue
-            if best is None or cand[0] < best[0]:
-                best = cand
+            layer_ok = layer_ok and p.layer_cut
+            if (window_ok or layer_ok) and (best is None or front < best[0]):
+                best = (front, bx, window_ok, layer_ok)
         if best is None:
             return
-        _, x0, side = best
+        _, x0, window_ok, layer_ok = best
         run.probed_x.append(x0)
         window = list(dict.fromkeys(sched.window + run.lateral))
         crossing = [c for c in window if float(geom[c, 0]) <= x0 <= float(geom[c, 1])]
         if not crossing or not self._sections_cut(run, crossing, x0):
             return
-        run.schedule = sched.declare_cut()
-        if not p.layer_cut:
+        if window_ok:
+            run.schedule = sched.declare_cut()
+        if not layer_ok:
             return
-        goal_x = float(problem.goal_xy[0])
-        all_x = f.pose[: f.n, X]
-        if not ((side > 0 and goal_x > x0 and float(all_x.max()) < x0)
-                or (side < 0 and goal_x < x0 and float(all_x.min()) > x0)):
-            return
+        # item 18: the section through the layer's other cells; all blocked (and the goal
+        # beyond it) ⇒ the layer is cut, even when the cut lies inside the window's last cell
         sl = self.sta_map.layer_cells(run.layer)
         others = [c for c in range(sl.start, sl.stop) if c not in crossing
                   and float(geom[c, 0]) <= x0 <= float(geom[c, 1])]
         if len(others) <= p.layer_cut_max_cells and self._sections_cut(run, others, x0):
             run.layer_cut_x = x0
+            run.schedule = sched.declare_cut()
 
     def _sample_reached(self, run: _Run, sched: SdrSchedule, u: float, v: float) -> np.ndarray:
         """Appendix A maps the seed into TC_current; with room-behind cells (ours) the region
@@ -1011,6 +1029,16 @@ class DDRRT:
         failed = (cur, nxt) if nxt is not None else None
         if failed is not None:
             run.excluded.append(failed)
+            if cur in run.route and nxt in run.route:
+                # ours (session 3): the window skipped slivers between C_current and C_next
+                # (`_enter_sdr`), so (C_current, C_next) need not be a portal of the route:
+                # the route's own transitions between them are excluded too (else the
+                # router, which excludes portals, offers the failed route again — the
+                # canyon_wall runs alternated between two routes until the budget was spent)
+                i, j = run.route.index(cur), run.route.index(nxt)
+                if j > i + 1:
+                    run.excluded.extend((a, b) for a, b in itertools.pairwise(run.route[i:j + 1])
+                                        if (a, b) not in run.excluded)
         why = (f"the window is cut at x = {run.probed_x[-1]:.0f} m (cut probe)"
                if sched.cut and run.probed_x else "without breaching")
         self._event(run, Event(EventKind.SDR_FAILED, run.samples,
@@ -1037,7 +1065,7 @@ class DDRRT:
             self._event(run, Event(EventKind.REROUTE, run.samples,
                                     f"excluding {failed}: reroute {list(new_route)} "
                                     f"({len(routes)} alternatives)", new_route))
-            wp = self.router.waypoints(new_route)
+            wp = self._route_waypoints(new_route)
             wp = wp[1:] if len(new_route) > 1 else wp  # we are in the first cell already
             run.seq = WaypointSequence(np.vstack([wp, goal]) if not np.allclose(wp[-1], goal)
                                        else wp)
@@ -1278,7 +1306,7 @@ class DDRRT:
                            head: Continuation, stop: StopCondition,
                            clock: Callable[[], float] | None) -> PlanResult:
         assert self.router is not None
-        wp = self.router.waypoints(lc.route)
+        wp = self._route_waypoints(lc.route)
         sub_problem = PlanProblem(
             AircraftState(lc.end_xyz[0], lc.end_xyz[1], lc.end_xyz[2], lc.heading_rad,
                           float(head.end[T])),

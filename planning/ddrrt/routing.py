@@ -113,6 +113,56 @@ class MapRouter:
             pts.append(c[b])
         return np.asarray(pts, float)
 
+    def corridor_waypoints(self, route: tuple[int, ...], margin_m: float = 1.0
+                           ) -> np.ndarray:
+        """Ours (session 3, docs/ddrrt.md item 19): `waypoints(route)` string-pulled through
+        the route's cells by the map alone, without a validity query. The cells are free
+        space and x-monotone trapezoids, so a straight leg from one kept waypoint to a later
+        one that runs monotonically in x and crosses every portal between them inside its
+        segment (≥ `margin_m` from its ends) stays inside the corridor: the intermediate
+        waypoints are dropped (greedy, farthest first). Unmapped obstacles are still found by
+        the extensions' own queries."""
+        wp = self.waypoints(route)
+        if len(route) < 2:
+            return wp
+        seg = []
+        for a, b in itertools.pairwise(route):
+            pc = self.sta_map.portal_cells
+            lo, hi = min(a, b), max(a, b)
+            idx = np.flatnonzero((pc[:, 0] == lo) & (pc[:, 1] == hi))
+            seg.append(self.sta_map.portal_seg[int(idx[0])])
+        portals = np.asarray(seg, float)  # portal k sits between waypoints 2k and 2k + 2
+
+        def clear(i: int, j: int) -> bool:
+            p, q = wp[i], wp[j]
+            dx = float(q[0] - p[0])
+            ks = range(i // 2, (j + 1) // 2)  # portals strictly between (or at j)
+            last = float(p[0])
+            for k in ks:
+                x, ylo, yhi = portals[k]
+                if 2 * k + 1 == j:
+                    continue  # the leg ends on this portal's midpoint
+                if 2 * k + 1 == i:
+                    continue  # it starts there
+                if abs(dx) < 1e-9 or (x - last) * dx < 0 or (q[0] - x) * dx < 0:
+                    return False
+                y = float(p[1] + (x - p[0]) / dx * (q[1] - p[1]))
+                if not ylo + margin_m <= y <= yhi - margin_m:
+                    return False
+                last = x
+            return True
+
+        keep = [0]
+        i = 0
+        n = wp.shape[0]
+        while i < n - 1:
+            j = n - 1
+            while j > i + 1 and not clear(i, j):
+                j -= 1
+            keep.append(j)
+            i = j
+        return wp[keep]
+
     def locate(self, xy: np.ndarray, layer: int) -> int:
         """Global cell of `layer` holding point `xy`, or −1 (`StaMap.locate` when present)."""
         loc = getattr(self.sta_map, "locate", None)

@@ -138,7 +138,7 @@ def _bench(args: argparse.Namespace) -> int:
     else:
         cases = [ex.academic_case("waypoint")]
         if dem is not None:
-            cases += [ex.canyon_case(dem), ex.plateau_case(dem)]
+            cases += [ex.canyon_case(dem), ex.plateau_case(dem), ex.canyon_wall_case(dem)]
         cases += [ex.wall_case(), ex.easy_case(), ex.jacksboro_case()]
         planners = list(ex.PLANNERS)
         runs = args.runs or 10

@@ -4,6 +4,7 @@ accounting."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from planning import experiments as ex
+from planning.collision import CollisionWorld
 from planning.ddrrt import DDRRT, EventKind
 from planning.ddrrt.queries import LayerQueries
 from planning.ddrrt.routing import RoutesRouter
@@ -119,3 +121,59 @@ def test_events_carry_the_checks_spent(wall: ex.Case) -> None:
     assert all(c is not None for c in counts)
     assert counts == sorted(counts)  # type: ignore[type-var]
     assert math.isfinite(res.decision_s or math.nan)
+
+
+def test_corridor_waypoints_stay_inside_the_route_cells() -> None:
+    import shapely
+
+    from sta_maps.model import XL, XR, YBL, YBR, YTL, YTR
+
+    case = ex.academic_case("waypoint")
+    router = RoutesRouter(case.sta_map)
+    g = case.sta_map.cell_geom
+    for route in router.alternatives(case.route[0], case.route[-1], 5):
+        full = router.waypoints(route)
+        pulled = router.corridor_waypoints(route)
+        assert np.allclose(pulled[0], full[0]) and np.allclose(pulled[-1], full[-1])
+        assert 2 <= pulled.shape[0] <= full.shape[0]
+        corridor = shapely.union_all([shapely.Polygon(
+            [(c[XL], c[YBL]), (c[XR], c[YBR]), (c[XR], c[YTR]), (c[XL], c[YTL])])
+            for c in g[list(route)]]).buffer(1e-6)
+        for a, b in itertools.pairwise(pulled):
+            assert corridor.contains(shapely.LineString([a, b]))
+        # the map's own collision world (no unmapped obstacle) agrees: every leg is free
+        static = CollisionWorld.from_map(case.sta_map, case.radius_m)
+        assert static.layer_segments_free(pulled[:-1], pulled[1:], 0).all()
+
+
+def test_sliver_chain_of_a_failed_window_is_excluded() -> None:
+    """A failed (C_current, C_next) that skips slivers: the route's transitions between them
+    are excluded too, so the same route is not offered again."""
+    from planning.ddrrt.planner import _uses_any
+
+    route = (537, 534, 533, 532, 523, 521)
+    excluded: list[tuple[int, int]] = [(534, 523)]
+    assert not _uses_any(route, excluded)  # the bare pair is no portal of the route
+    i, j = route.index(534), route.index(523)
+    excluded += list(zip(route[i:j], route[i + 1:j + 1], strict=True))
+    assert _uses_any(route, excluded)
+
+
+def test_canyon_wall_case_needs_a_layer_change() -> None:
+    from tests.conftest import shared_dem
+
+    dem = shared_dem("grand_canyon")
+    case = ex.canyon_wall_case(dem)
+    assert case.sta_map.n_layers == 2
+    w = case.world()
+    # the straight start-goal line crosses the wall in the lower layer, not in the upper one
+    a = np.array([[case.start.x_m, case.start.y_m]])
+    b = np.array([case.goal_xy])
+    assert not w.layer_segments_free(a, b, 0)[0]
+    res = _solve(case, 4)
+    assert res.status is PlanStatus.EXACT and res.layer == 1
+    assert EventKind.LAYER_CHANGE in _kinds(res)
+    assert any("cut probe" in e.detail for e in res.events)
+    dense = res.path.sample(5.0)
+    assert ex.curvature_ok(dense[:, :2], case.turn_radius_m)
+    assert case.truth_clearance_m(dense[:, :2], dense[:, 2]) >= case.radius_m - 1.0 - 1e-6

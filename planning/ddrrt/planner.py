@@ -322,9 +322,10 @@ class _Run:
     climb_to_m: float | None = None  # solve_layer_change's target altitude, if any
     sdr_box: tuple[float, float, float, float, float, float] | None = None
     # SDR cut probe (session 3): blocked chord ends seen since the episode began (the one
-    # that sent PDR into SDR included), x of the sections probed, probes spent, layer cut
+    # that sent PDR into SDR included), the lines probed (normal, point), probes spent,
+    # layer cut
     blocked_xy: list[tuple[float, float]] = field(default_factory=list)
-    probed_x: list[float] = field(default_factory=list)
+    probed_lines: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     cut_probes: int = 0
     layer_cut_x: float | None = None
     # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
@@ -667,7 +668,7 @@ class DDRRT:
         run.mode = Mode.SDR
         run.queries.phase = "sdr"
         run.blocked_xy = run.blocked_xy[-1:]  # the collision that sent PDR here
-        run.probed_x = []
+        run.probed_lines = []
         run.cut_probes = 0
         run.active_tree = int(run.forest.tree[run.last_safe_node])
         self._event(run, Event(EventKind.ENTER_SDR, run.samples,
@@ -827,97 +828,157 @@ class DDRRT:
                 and run.cut_probes < p.sdr_cut_probes and bool(run.blocked_xy)
                 and sched.used >= p.sdr_cut_probe_after * (1 << run.cut_probes))
 
-    def _section(self, cell: int, x0: float) -> np.ndarray | None:
-        """The cell's vertical cross-section at x0 as (n + 1, 2) chord ends, chords ≤
-        `sdr_cut_chord_m`; None when x0 is outside the cell's x-range."""
+    def _section(self, cell: int, p0: np.ndarray, d: np.ndarray) -> np.ndarray | None:
+        """The part of the line p0 + t·d (d a unit vector) inside the cell's trapezoid as
+        (n + 1, 2) chord ends, chords ≤ `sdr_cut_chord_m`; None when the line misses it
+        (Cyrus–Beck clipping against the four edges of the convex trapezoid)."""
         assert self.sta_map is not None
         g = self.sta_map.cell_geom[cell]
-        xl, xr = float(g[0]), float(g[1])
-        if not xl <= x0 <= xr:
+        poly = np.array([[g[0], g[2]], [g[1], g[4]], [g[1], g[5]], [g[0], g[3]]], float)
+        t0, t1 = -math.inf, math.inf
+        for k in range(4):
+            a, b = poly[k], poly[(k + 1) % 4]
+            e = b - a
+            if float(np.hypot(e[0], e[1])) < 1e-9:
+                continue
+            inward = np.array([-e[1], e[0]])  # CCW polygon: the interior is on the left
+            num = float(inward @ (p0 - a))
+            den = float(inward @ d)
+            if abs(den) < 1e-12:
+                if num < 0:
+                    return None
+                continue
+            t = -num / den
+            if den > 0:
+                t0 = max(t0, t)
+            else:
+                t1 = min(t1, t)
+        if not t1 > t0 or not math.isfinite(t0) or not math.isfinite(t1):
             return None
-        t = (x0 - xl) / (xr - xl) if xr > xl else 0.0
-        y_lo = float(g[2] + t * (g[4] - g[2]))
-        y_hi = float(g[3] + t * (g[5] - g[3]))
-        n = max(1, math.ceil((y_hi - y_lo) / self.params.sdr_cut_chord_m))
-        ys = np.linspace(y_lo, y_hi, n + 1)
-        return np.column_stack([np.full(n + 1, x0), ys])
+        n = max(1, math.ceil((t1 - t0) / self.params.sdr_cut_chord_m))
+        ts = np.linspace(t0, t1, n + 1)
+        return p0[None, :] + ts[:, None] * d[None, :]
 
-    def _sections_cut(self, run: _Run, cells: list[int], x0: float) -> bool:
-        """Every chord of every cell's section at x0 blocked (one motion query per cell,
-        stopping at the first cell with a free chord)."""
+    def _sections_cut(self, run: _Run, cells: list[int], p0: np.ndarray, d: np.ndarray
+                      ) -> bool:
+        """Every chord of every cell's section of the line blocked (one motion query per
+        cell, stopping at the first cell with a free chord)."""
         phase, run.queries.phase = run.queries.phase, "cut_probe"
         try:
             for c in cells:
-                pts = self._section(c, x0)
+                pts = self._section(c, p0, d)
                 if pts is not None and bool(run.queries.cross_section_free(pts).any()):
                     return False
             return True
         finally:
             run.queries.phase = phase
 
+    def _crossing(self, cells: np.ndarray, p0: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+        """The cells (of `cells`) whose trapezoid the line through p0 with normal `nrm`
+        crosses (corners on both sides), vectorised."""
+        assert self.sta_map is not None
+        g = self.sta_map.cell_geom[cells]
+        xs = np.stack([g[:, 0], g[:, 1], g[:, 1], g[:, 0]], axis=1)
+        ys = np.stack([g[:, 2], g[:, 4], g[:, 5], g[:, 3]], axis=1)
+        sd = (xs - p0[0]) * nrm[0] + (ys - p0[1]) * nrm[1]
+        return cells[(sd.min(axis=1) <= 0.0) & (sd.max(axis=1) >= 0.0)]
+
     def _cut_probe(self, run: _Run, problem: PlanProblem) -> None:
         """Ours (docs/ddrrt.md item 17): is the SDR window cut between the active tree and
-        its last cell? The vertical decomposition's cells are x-monotone trapezoids, so a
-        vertical line x = x0 whose every window cross-section is blocked separates the
-        window: with the tree's nodes all on one side and the last cell on the other, no
-        breach is possible and SDR fails now. x0 is the blocked chord end of this episode
-        nearest the tree's front, beyond every node of the active tree (not within a chord
-        of a section already probed). Every chord blocked leaves free gaps narrower than two
-        chords (20 m by default) undetected: the probe then calls the window cut, a
-        conservative decision (reroute / layer change). With the window's sections cut and
-        the goal beyond x0, the same section through the layer's other cells (item 18)
-        decides whether the whole layer is cut between the forest and the goal — also when
-        x0 lies inside the window's last cell."""
+        its last cell? A straight line whose every section through the window's cells is
+        blocked separates the window (the cells are convex): with the active tree's nodes
+        all on one side and the last cell on the other, no breach is possible and SDR fails
+        now. Candidate lines: the vertical through each blocked chord end of this episode
+        (the decomposition's own cross-sections) and the line through each pair of them (a
+        wall at an angle, pairs ≥ 10 chords apart). Of those with the tree on one side, the
+        vertical through most blocked points (within `sdr_cut_chord_m`·3; nearest the
+        tree's front on ties) is probed, then the angled line through most, if it explains
+        more; no line twice. Every chord blocked leaves free gaps narrower than two chords (20 m by
+        default) undetected: the probe then calls the window cut, a conservative decision
+        (reroute / layer change). With the window's sections cut and the goal beyond the
+        line, its sections through the layer's other cells (item 18, at most
+        `layer_cut_max_cells` queries) decide whether the whole layer is cut between the
+        forest and the goal — also when the line crosses the window's last cell."""
         sched = run.schedule
         assert sched is not None and self.sta_map is not None
         p = self.params
         run.cut_probes += 1
         geom = self.sta_map.cell_geom
         last = sched.window[-1]
-        lx_lo, lx_hi = float(geom[last, 0]), float(geom[last, 1])
+        lg = geom[last]
+        last_xy = np.array([[lg[0], lg[2]], [lg[1], lg[4]], [lg[1], lg[5]], [lg[0], lg[3]]])
         f = run.forest
         lo = f.tree_roots[run.active_tree]
         hi = f.tree_roots[run.active_tree + 1] if run.active_tree + 1 < f.n_trees else f.n
-        nx = f.pose[lo:hi, X]
-        nx_lo, nx_hi = float(nx.min()), float(nx.max())
-        all_x = f.pose[: f.n, X]
-        goal_x = float(problem.goal_xy[0])
-        # (distance from the tree's front, x0, window cut decides SDR, layer cut possible)
-        best: tuple[float, float, bool, bool] | None = None
-        for bx, _ in run.blocked_xy:
-            if any(abs(bx - q) < p.sdr_cut_chord_m for q in run.probed_x):
-                continue
-            if bx > nx_hi:
-                front, window_ok = bx - nx_hi, lx_lo >= bx
-                layer_ok = goal_x > bx and float(all_x.max()) < bx
-            elif bx < nx_lo:
-                front, window_ok = nx_lo - bx, lx_hi <= bx
-                layer_ok = goal_x < bx and float(all_x.min()) > bx
+        tree_xy = f.pose[lo:hi, :2]
+        all_xy = f.pose[: f.n, :2]
+        goal = np.asarray(problem.goal_xy, float)
+        pts = np.unique(np.asarray(run.blocked_xy[-16:], float).round(3), axis=0)
+        tol = 3.0 * p.sdr_cut_chord_m
+        lines: list[tuple[np.ndarray, np.ndarray]] = [(q, np.array([0.0, 1.0])) for q in pts]
+        n_vertical = len(lines)
+        for i, j in itertools.combinations(range(pts.shape[0]), 2):
+            e = pts[j] - pts[i]
+            ln = float(np.hypot(e[0], e[1]))
+            if ln >= 10.0 * p.sdr_cut_chord_m:
+                lines.append((pts[i], e / ln))
+        # the best vertical line, then the best line at an angle (when it differs)
+        best: list[tuple[int, float, np.ndarray, np.ndarray, bool, bool] | None] = [None, None]
+        for k, (p0, d) in enumerate(lines):
+            if any(abs(float(q[0] @ (p0 - q[1]))) < p.sdr_cut_chord_m
+                   and abs(float(q[0] @ d)) < 0.02 for q in run.probed_lines):
+                continue  # (nearly) this line was probed already
+            nrm = np.array([-d[1], d[0]])
+            st = (tree_xy - p0) @ nrm
+            if st.max() < 0:
+                side = -1.0
+            elif st.min() > 0:
+                side = 1.0
             else:
                 continue
-            layer_ok = layer_ok and p.layer_cut
-            if (window_ok or layer_ok) and (best is None or front < best[0]):
-                best = (front, bx, window_ok, layer_ok)
-        if best is None:
-            return
-        _, x0, window_ok, layer_ok = best
-        run.probed_x.append(x0)
-        window = list(dict.fromkeys(sched.window + run.lateral))
-        crossing = [c for c in window if float(geom[c, 0]) <= x0 <= float(geom[c, 1])]
-        if not crossing or not self._sections_cut(run, crossing, x0):
-            return
+            window_ok = bool((((last_xy - p0) @ nrm) * side < 0).all())
+            layer_ok = p.layer_cut and bool(float((goal - p0) @ nrm) * side < 0
+                                            and (((all_xy - p0) @ nrm) * side > 0).all())
+            if not (window_ok or layer_ok):
+                continue
+            inliers = int((np.abs((pts - p0) @ nrm) <= tol).sum())
+            front = float(np.abs(st).min())
+            slot = 0 if k < n_vertical else 1
+            b = best[slot]
+            if b is None or (inliers, -front) > (b[0], -b[1]):
+                best[slot] = (inliers, front, p0, d, window_ok, layer_ok)
+        if best[0] is not None and best[1] is not None and best[1][0] <= best[0][0]:
+            best[1] = None  # the angled line explains no more blocked points
+        for cand in best:
+            if cand is not None and self._probe_line(run, sched, cand[2], cand[3], cand[4],
+                                                     cand[5]):
+                return
+
+    def _probe_line(self, run: _Run, sched: SdrSchedule, p0: np.ndarray, d: np.ndarray,
+                    window_ok: bool, layer_ok: bool) -> bool:
+        """Probe one line (see `_cut_probe`); True when it cut the window or the layer."""
+        assert self.sta_map is not None
+        p = self.params
+        nrm = np.array([-d[1], d[0]])
+        run.probed_lines.append((nrm, p0))
+        window = np.array(list(dict.fromkeys(sched.window + run.lateral)), dtype=np.int64)
+        crossing = [int(c) for c in self._crossing(window, p0, nrm)]
+        if not crossing or not self._sections_cut(run, crossing, p0, d):
+            return False
         if window_ok:
             run.schedule = sched.declare_cut()
         if not layer_ok:
-            return
-        # item 18: the section through the layer's other cells; all blocked (and the goal
-        # beyond it) ⇒ the layer is cut, even when the cut lies inside the window's last cell
+            return window_ok
+        # item 18: the line's sections through the layer's other cells; all blocked (and the
+        # goal beyond it) ⇒ the layer is cut, even when the line crosses the last cell
         sl = self.sta_map.layer_cells(run.layer)
-        others = [c for c in range(sl.start, sl.stop) if c not in crossing
-                  and float(geom[c, 0]) <= x0 <= float(geom[c, 1])]
-        if len(others) <= p.layer_cut_max_cells and self._sections_cut(run, others, x0):
-            run.layer_cut_x = x0
+        others = [int(c) for c in self._crossing(np.arange(sl.start, sl.stop), p0, nrm)
+                  if int(c) not in crossing]
+        if len(others) <= p.layer_cut_max_cells and self._sections_cut(run, others, p0, d):
+            run.layer_cut_x = float(p0[0])
             run.schedule = sched.declare_cut()
+            return True
+        return window_ok
 
     def _sample_reached(self, run: _Run, sched: SdrSchedule, u: float, v: float) -> np.ndarray:
         """Appendix A maps the seed into TC_current; with room-behind cells (ours) the region
@@ -1039,8 +1100,9 @@ class DDRRT:
                 if j > i + 1:
                     run.excluded.extend((a, b) for a, b in itertools.pairwise(run.route[i:j + 1])
                                         if (a, b) not in run.excluded)
-        why = (f"the window is cut at x = {run.probed_x[-1]:.0f} m (cut probe)"
-               if sched.cut and run.probed_x else "without breaching")
+        why = (f"the window is cut through ({run.probed_lines[-1][1][0]:.0f}, "
+               f"{run.probed_lines[-1][1][1]:.0f}) m (cut probe)"
+               if sched.cut and run.probed_lines else "without breaching")
         self._event(run, Event(EventKind.SDR_FAILED, run.samples,
                                 f"SDR spent {sched.used} of {sched.budget} seeds: {why} "
                                 f"{cur} → {nxt}", sched.window, run.budget))

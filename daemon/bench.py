@@ -462,6 +462,39 @@ def terrain_contacts_planning(repeats: int = 8, terrain_rate_hz: float = 45.0,
     return out
 
 
+def field_build(counts: Sequence[int] = (2_000, 5_000, 20_000), repeats: int = 5,
+                seed: int = 0) -> dict[str, Any]:
+    """The cost of the monitor's and planner's obstacle picture: `PointMemory.xyz` +
+    `ObstacleField.build` (no map) for `counts` remembered points on the face of a 1.5 km
+    dome (the SITL's per-bin first returns, one per 10 m cube, over ±120 m of altitude).
+    Medians of `repeats`, milliseconds, with the resulting cells and prisms."""
+    import numpy as np
+
+    from daemon.contacts import ContactSource, ObstaclePoint
+    from daemon.obstacles import ObstacleField, PointMemory
+
+    rng = np.random.default_rng(seed)
+    out: dict[str, Any] = {"repeats": repeats}
+    for n in counts:
+        a = rng.uniform(-0.6 * math.pi, 0.6 * math.pi, 4 * n)
+        z = rng.uniform(530.0, 770.0, 4 * n)
+        mem = PointMemory(capacity=n)
+        src = ContactSource.OBSTACLE_DISTANCE_3D
+        mem.extend(ObstaclePoint(float(3000.0 + 1500.0 * math.cos(t)),
+                                 float(1500.0 * math.sin(t)), float(h), 1, 0.0, src)
+                   for t, h in zip(a, z, strict=True))
+        times = []
+        field = None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            field = ObstacleField.build(mem.xyz(), grow_m=50.0)
+            times.append(time.perf_counter() - t0)
+        assert field is not None
+        out[str(len(mem))] = {"median_ms": round(1e3 * _percentile(times, 50), 2),
+                              "cells": field.summary.cells, "prisms": field.summary.prisms}
+    return out
+
+
 def _rss_mb() -> float:
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
@@ -526,11 +559,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     s.add_argument("--signing-key-hex", default="")
     t = sub.add_parser("terrain", help="planner decision time, terrain contacts on vs off")
     t.add_argument("--repeats", type=int, default=8)
+    sub.add_parser("field", help="PointMemory + ObstacleField build time vs points")
     args = p.parse_args(argv)
-    if args.cmd == "terrain":
+    if args.cmd in ("terrain", "field"):
         import json
 
-        print(json.dumps(terrain_contacts_planning(args.repeats), indent=1))
+        res = terrain_contacts_planning(args.repeats) if args.cmd == "terrain" else \
+            field_build()
+        print(json.dumps(res, indent=1))
         return 0
     return run_sitl(args.port, rate_hz=args.rate, duration_s=args.duration, items=args.items,
                     position_hz=args.position_hz, signing_key_hex=args.signing_key_hex)

@@ -59,6 +59,28 @@ def cell_keys(points: np.ndarray, cell_m: float = CELL_M,
     return np.floor(p / np.array([cell_m, cell_m, cell_z_m])).astype(np.int64)
 
 
+def unique_rows(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rows of an (N, D) int64 key array, sorted, and each row's index into
+    them: `np.unique(keys, axis=0, return_inverse=True)` through one int64 code per row
+    (several times faster than the row-wise sort)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    if len(keys) == 0:
+        return keys.reshape(0, keys.shape[1] if keys.ndim == 2 else 0), np.zeros(0, np.int64)
+    lo = keys.min(axis=0)
+    span = keys.max(axis=0) - lo + 1
+    if float(np.prod(span.astype(float))) >= 2.0**62:  # cannot pack: the slow exact path
+        uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+        return uniq, inv.reshape(-1)
+    mult = np.concatenate([np.cumprod(span[::-1])[::-1][1:], [1]]).astype(np.int64)
+    code = (keys - lo) @ mult
+    ucode, inv = np.unique(code, return_inverse=True)
+    rows = np.empty((len(ucode), keys.shape[1]), dtype=np.int64)
+    rem = ucode.copy()
+    for d in range(keys.shape[1]):
+        rows[:, d], rem = np.divmod(rem, mult[d])
+    return rows + lo, inv.reshape(-1)
+
+
 def explained_by_map(points: np.ndarray, sta_map: Any, layer: int | None) -> np.ndarray:
     """(N,) bool: the point is already in the map of `layer` — not in one of its free cells
     (a mapped obstacle, inflated, or the wall band) or below the layer's floor. All False
@@ -96,16 +118,20 @@ def prisms_from_cells(keys: np.ndarray, counts: np.ndarray, *, grow_m: float,
     keys = np.asarray(keys, dtype=np.int64).reshape(-1, 3)
     if len(keys) == 0:
         return ()
-    x0 = keys[:, 0] * cell_m - grow_m
-    y0 = keys[:, 1] * cell_m - grow_m
+    # the footprint is a union over the distinct (ix, iy) columns: a wall sensed over 200 m
+    # of altitude has 20 cells per column, and identical boxes cost union_all as much as
+    # distinct ones (10× the build time on a dome's face)
+    cols, col_of = unique_rows(keys[:, :2])
+    x0 = cols[:, 0] * cell_m - grow_m
+    y0 = cols[:, 1] * cell_m - grow_m
     boxes = shapely.box(x0, y0, x0 + cell_m + 2 * grow_m, y0 + cell_m + 2 * grow_m)
-    union = shapely.union_all(boxes)
-    parts = shapely.get_parts(union)
-    centres = shapely.points((keys[:, 0] + 0.5) * cell_m, (keys[:, 1] + 0.5) * cell_m)
-    tree = shapely.STRtree(parts)
-    owner_idx = tree.query(centres, predicate="within")  # (2, M): centre index, part index
-    owner = np.full(len(keys), -1, dtype=np.int64)
-    owner[owner_idx[0]] = owner_idx[1]
+    parts = shapely.get_parts(shapely.union_all(boxes))
+    centres = shapely.points((cols[:, 0] + 0.5) * cell_m, (cols[:, 1] + 0.5) * cell_m)
+    owner_idx = shapely.STRtree(parts).query(centres, predicate="within")  # (2, M)
+    col_owner = np.full(len(cols), -1, dtype=np.int64)
+    col_owner[owner_idx[0]] = owner_idx[1]
+    owner = col_owner[col_of]
+    counts = np.asarray(counts)
     out = []
     for k, part in enumerate(parts):
         mine = owner == k
@@ -113,7 +139,7 @@ def prisms_from_cells(keys: np.ndarray, counts: np.ndarray, *, grow_m: float,
             continue
         z_lo = float(keys[mine, 2].min()) * cell_z_m - pad_z_m
         z_hi = float(keys[mine, 2].max() + 1) * cell_z_m + pad_z_m
-        out.append(ObstaclePrism(part, z_lo, z_hi, int(np.asarray(counts)[mine].sum())))
+        out.append(ObstaclePrism(part, z_lo, z_hi, int(counts[mine].sum())))
     return tuple(out)
 
 
@@ -181,8 +207,8 @@ class ObstacleField:
         drop = explained_by_map(p, sta_map, layer)
         kept = p[~drop]
         if len(kept):
-            keys, counts = np.unique(cell_keys(kept, cell_m, cell_z_m), axis=0,
-                                     return_counts=True)
+            keys, inv = unique_rows(cell_keys(kept, cell_m, cell_z_m))
+            counts = np.bincount(inv, minlength=len(keys))
         else:
             keys, counts = np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
         prisms = prisms_from_cells(keys, counts, grow_m=grow_m, cell_m=cell_m,
@@ -204,7 +230,9 @@ class PointMemory:
     (an aircraft that flew a detour around a hidden dome came back to it having forgotten
     it). A sensor streaming ~250 points/s per obstacle repeats itself: the `key_m` cubes
     bound the memory by the sensed surface's size, not by time × rate, and move a point by
-    less than √3·`key_m` (17 m at 10 m), far below the 50 m grid of the prisms."""
+    less than √3·`key_m` (17 m at 10 m), far below the 50 m grid of the prisms. Points live
+    in numpy slots (a dict maps a cube to its slot), so `xyz` is one gather, not a Python
+    loop over thousands of objects."""
 
     def __init__(self, *, memory_s: float = 300.0, key_m: float = 10.0,
                  capacity: int = 20_000) -> None:
@@ -212,56 +240,83 @@ class PointMemory:
             raise ValueError(f"PointMemory needs memory_s, key_m, capacity > 0, got "
                              f"{memory_s!r}, {key_m!r}, {capacity!r}")
         self.memory_s, self.key_m, self.capacity = float(memory_s), float(key_m), capacity
-        self._points: dict[tuple[int, int, int], Any] = {}  # insertion order: last seen
+        self._slot: dict[tuple[int, int, int], int] = {}
+        self._key: list[tuple[int, int, int] | None] = []
+        self._xyz = np.zeros((0, 3))
+        self._t = np.zeros(0)
+        self._used = np.zeros(0, dtype=bool)
+        self._free: list[int] = []
         self.version = 0  # bumped on every change (the field's rebuild key)
 
-    def _key(self, p: Any) -> tuple[int, int, int]:
-        k = self.key_m
-        return (math.floor(p.x_m / k), math.floor(p.y_m / k), math.floor(p.alt_amsl_m / k))
+    def _grow(self) -> None:
+        n = len(self._t)
+        m = max(64, 2 * n)
+        self._xyz = np.vstack([self._xyz, np.zeros((m - n, 3))])
+        self._t = np.concatenate([self._t, np.zeros(m - n)])
+        self._used = np.concatenate([self._used, np.zeros(m - n, dtype=bool)])
+        self._key.extend([None] * (m - n))
+        self._free.extend(range(m - 1, n - 1, -1))
 
     def extend(self, points: Iterable[Any]) -> None:
         """Remember `points` (objects with x_m, y_m, alt_amsl_m, received_s)."""
-        d = self._points
+        k = self.key_m
         n = 0
         for p in points:
-            key = self._key(p)
-            d.pop(key, None)
-            d[key] = p
+            key = (math.floor(p.x_m / k), math.floor(p.y_m / k), math.floor(p.alt_amsl_m / k))
+            slot = self._slot.get(key)
+            if slot is None:
+                if not self._free:
+                    self._grow()
+                slot = self._free.pop()
+                self._slot[key] = slot
+                self._key[slot] = key
+                self._used[slot] = True
+            self._xyz[slot] = (p.x_m, p.y_m, p.alt_amsl_m)
+            self._t[slot] = p.received_s
             n += 1
-        while len(d) > self.capacity:
-            del d[next(iter(d))]
+        excess = len(self._slot) - self.capacity
+        if excess > 0:
+            used = np.flatnonzero(self._used)
+            self._drop(used[np.argsort(self._t[used], kind="stable")[:excess]])
         if n:
             self.version += 1
 
     def append(self, point: Any) -> None:
         self.extend((point,))
 
+    def _drop(self, slots: np.ndarray) -> None:
+        for slot in slots.tolist():
+            key = self._key[slot]
+            assert key is not None
+            del self._slot[key]
+            self._key[slot] = None
+            self._free.append(slot)
+        self._used[slots] = False
+
     def expire(self, now_s: float) -> None:
         """Forget the points last seen more than `memory_s` before `now_s`."""
-        d = self._points
-        dropped = False
-        while d:
-            key = next(iter(d))
-            if now_s - d[key].received_s <= self.memory_s:
-                break
-            del d[key]
-            dropped = True
-        if dropped:
+        old = np.flatnonzero(self._used & (now_s - self._t > self.memory_s))
+        if old.size:
+            self._drop(old)
             self.version += 1
+
+    def _order(self) -> np.ndarray:
+        used = np.flatnonzero(self._used)
+        return used[np.argsort(self._t[used], kind="stable")]
 
     def xyz(self) -> np.ndarray:
         """(N, 3) the remembered points (x_m, y_m, alt_amsl_m), least recently seen first."""
-        pts = self._points.values()
-        return np.array([(p.x_m, p.y_m, p.alt_amsl_m) for p in pts], dtype=float).reshape(-1, 3)
+        return self._xyz[self._order()]
+
+    def received_s(self) -> np.ndarray:
+        """(N,) when each point of `xyz` was last seen, s (daemon clock)."""
+        return self._t[self._order()]
 
     def __len__(self) -> int:
-        return len(self._points)
-
-    def __iter__(self) -> Any:
-        return iter(self._points.values())
+        return len(self._slot)
 
     def __bool__(self) -> bool:
-        return bool(self._points)
+        return bool(self._slot)
 
 
 def accounted_mask(points: np.ndarray, accounted: Iterable[tuple[int, int, int]],
@@ -277,4 +332,4 @@ def accounted_mask(points: np.ndarray, accounted: Iterable[tuple[int, int, int]]
 
 __all__ = ["CELL_M", "CELL_Z_M", "PAD_Z_M", "FieldSummary", "ObstacleField", "ObstaclePrism",
            "PointMemory", "accounted_mask", "cell_boxes", "cell_keys", "explained_by_map",
-           "nearest_layer", "prisms_from_cells", "segments_hit_boxes"]
+           "nearest_layer", "prisms_from_cells", "segments_hit_boxes", "unique_rows"]

@@ -19,7 +19,7 @@ def test_a_repeated_surface_is_one_point_per_cube_the_latest() -> None:
     for t in range(50):  # 50 scans of the same 20 points on a 20 m wall segment
         mem.extend(_pt(1000.0 + i, 500.0, 700.0, float(t)) for i in range(20))
     assert len(mem) == 2  # the 10 m cubes x ∈ [1000, 1010) and [1010, 1020)
-    assert {p.received_s for p in mem} == {49.0}
+    assert set(mem.received_s().tolist()) == {49.0}
     assert mem.xyz().shape == (2, 3)
 
 

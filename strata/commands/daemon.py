@@ -103,6 +103,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
                    help="SITL loop rate, Hz (ArduPlane's main loop runs at 50 Hz)")
     p.add_argument("--load-seconds", type=float, default=10.0)
     p.add_argument("--map", default=None, help="an STA map to hold during the load test")
+    p.add_argument("--terrain-repeats", type=int, default=6,
+                   help="planner runs per case of the terrain-contacts benchmark (0: skip)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=bench)
 
@@ -112,8 +114,10 @@ def bench(args: argparse.Namespace) -> int:
         SCENARIOS,
         bench_map,
         detect_latency,
+        field_build,
         nominal_load,
         revision_latency,
+        terrain_contacts_planning,
     )
 
     out: dict[str, object] = {}
@@ -146,6 +150,17 @@ def bench(args: argparse.Namespace) -> int:
         f"map, 30 items, SITL 50 Hz): first plan succeeded: median {e2e['median_ms']:.0f} ms, "
         f"p90 {e2e['p90_ms']:.0f} ms; after a fallback and replan: median "
         f"{e2e['after_fallback_median_ms']:.0f} ms; outcomes {e2e['results']}")
+    fb = field_build()
+    out["obstacle_field_build"] = fb
+    say("sensed points -> obstacle prisms (a dome's face): " + ", ".join(
+        f"{k} points {v['median_ms']:.0f} ms" for k, v in fb.items() if k != "repeats"))
+    if args.terrain_repeats > 0:
+        tc = terrain_contacts_planning(args.terrain_repeats)
+        out["terrain_contacts_planning"] = tc
+        say(f"planning with {tc['mast_points']} mast points and {tc['terrain_points']} terrain "
+            "hits (terrain on) vs the mast alone: " + ", ".join(
+                f"{k.removeprefix('terrain_')} median {v['median_ms']:.0f} ms"
+                for k, v in tc.items() if k.startswith("terrain_") and k != "terrain_points"))
     if args.json:
         print(json.dumps(out))
     return 0

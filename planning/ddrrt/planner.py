@@ -181,6 +181,7 @@ class DdrrtParams:
     # problem's waypoints, goal): a branch that follows its plan is left alone without a
     # query (easy4, canyon: 1–2 % over the plan, 4 queries spent for nothing); None: always
     shorten_min_excess: float | None = 0.05
+    shorten_head: bool = True  # session 3: also the branch to a layer change's climb
     # SDR cut probe (ours, session 3): when an SDR episode has spent `sdr_cut_probe_after`
     # seeds (then 2×, 4×, … up to `sdr_cut_probes` probes) without breaching, the window's
     # vertical cross-section through the blocked point nearest the target cell is asked in
@@ -328,6 +329,7 @@ class _Run:
     probed_lines: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     cut_probes: int = 0
     layer_cut_x: float | None = None
+    head_unshortened_m: float | None = None  # the branch to a climb before `shorten`
     # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
 
 
@@ -1308,12 +1310,30 @@ class DDRRT:
                                         f"{lc.length_m:.0f} m at "
                                         f"{math.degrees(lc.flight_path_angle_rad):.1f}°, "
                                         f"route {list(lc.route)}", lc.route))
+                branch = Continuation.from_forest(run.forest, node)
+                run.head_unshortened_m = None
+                if (p.shorten and p.shorten_head
+                        and not bool(getattr(self.checker, "has_intruders", True))):
+                    # ours (session 3): the branch to the climb is shortened like a branch to
+                    # the goal (it kept every reroute's detour); only without intruders, as
+                    # the climb's chords were asked at the branch's times
+                    run.head_unshortened_m = branch.length_m
+                    phase, run.queries.phase = run.queries.phase, "shorten"
+                    cut = shorten(branch, run.queries, turn_radius_m=p.turn_radius_m,
+                                  airspeed_mps=p.airspeed_mps, max_checks=p.shorten_max_checks,
+                                  chord_tol_m=p.chord_tol_m, max_chord_m=p.max_chord_m,
+                                  max_failures=p.shorten_max_failures,
+                                  recheck_in_time=False).path
+                    run.queries.phase = phase
+                    if np.allclose(cut.poses[-1, :PSI + 1], branch.poses[-1, :PSI + 1]):
+                        branch = cut
+                pose = branch.poses[-1]
                 climb_t = float(pose[T]) + lc.length_m / p.airspeed_mps
                 climb = Continuation(
                     np.array([pose, [lc.end_xyz[0], lc.end_xyz[1], lc.end_xyz[2],
                                      lc.heading_rad, climb_t]]),
                     np.array([lc.curvature_per_m]), np.array([lc.length_m]))
-                head = Continuation.from_forest(run.forest, node).concat(climb)
+                head = branch.concat(climb)
                 if not p.follow_layer_change or run.samples >= p.total_samples:
                     return self._result(run, PlanStatus.LAYER_CHANGE, None, clock, head, lc)
                 return self._continue_on_layer(run, problem, lc, head, stop, clock)
@@ -1392,7 +1412,9 @@ class DDRRT:
             decision_s=base.decision_s,
             checks_by_phase=_merge_phases(base.checks_by_phase, res.checks_by_phase),
             length_unshortened_m=None if res.length_unshortened_m is None
-            else head.length_m + res.length_unshortened_m)
+            else (head.length_m if run.head_unshortened_m is None else
+                  head.length_m - head.length_per_edge_m[:-1].sum() + run.head_unshortened_m)
+            + res.length_unshortened_m)
 
     def _result(self, run: _Run, status: PlanStatus, node: int | None,
                 clock: Callable[[], float] | None, path: Continuation | None = None,

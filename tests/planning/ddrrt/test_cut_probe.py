@@ -177,3 +177,23 @@ def test_canyon_wall_case_needs_a_layer_change() -> None:
     dense = res.path.sample(5.0)
     assert ex.curvature_ok(dense[:, :2], case.turn_radius_m)
     assert case.truth_clearance_m(dense[:, :2], dense[:, 2]) >= case.radius_m - 1.0 - 1e-6
+
+
+def test_branch_to_a_climb_is_shortened_and_stays_safe() -> None:
+    from tests.conftest import shared_dem
+
+    case = ex.canyon_wall_case(shared_dem("grand_canyon"))
+    long_ = _solve(case, 0, shorten_head=False)
+    short = _solve(case, 0)
+    assert long_.status is PlanStatus.EXACT and short.status is PlanStatus.EXACT
+    assert short.path.length_m < 0.8 * long_.path.length_m
+    assert short.length_unshortened_m is not None
+    assert short.length_unshortened_m >= long_.path.length_m - 1.0
+    lc = short.layer_change
+    assert lc is not None
+    dense = short.path.sample(5.0)
+    # the climb still starts where the layer change was planned, and the path is flyable
+    climb = np.flatnonzero(dense[:, 2] > lc.start_xyz[2] + 1e-6)[0]
+    assert math.dist(dense[climb - 1, :2], lc.start_xyz[:2]) < 10.0
+    assert ex.curvature_ok(dense[:, :2], case.turn_radius_m)
+    assert case.truth_clearance_m(dense[:, :2], dense[:, 2]) >= case.radius_m - 1.0 - 1e-6

@@ -205,7 +205,8 @@ class Daemon:
             threat_timeout_s=s.threat_timeout_s, sdr_timeout_s=s.sdr_timeout_s,
             reroute_timeout_s=s.reroute_timeout_s, layer_change_timeout_s=s.layer_change_timeout_s,
             upload_timeout_s=s.upload_timeout_s, resume_timeout_s=s.resume_timeout_s,
-            fallback_hold_s=s.fallback_hold_s, fallback=sv.FallbackKind(s.fallback),
+            fallback_hold_s=s.fallback_hold_s,
+            fallback_hold_max_s=s.fallback_hold_max_s, fallback=sv.FallbackKind(s.fallback),
             climb_m=s.climb_m)
         self.state = sv.SupervisorState()
         self.telemetry = TelemetryModel(autopilot_sysid=cfg.mavlink.target_system or None)

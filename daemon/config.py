@@ -57,6 +57,7 @@ class SupervisorSection:
     upload_timeout_s: float = 15.0
     resume_timeout_s: float = 10.0
     fallback_hold_s: float = 3.0
+    fallback_hold_max_s: float = 30.0  # consecutive fallbacks hold 2× longer each, up to this
     planner_budget_s: float = 0.5
     # revisions flown without getting PROGRESS_M closer to the mission's goal for this long:
     # fallback, held (the reroutes do not converge)
@@ -150,8 +151,8 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
                 "letters, digits, '-' or '_' (it is a zenoh key chunk)"),
 }
 for _name in fields(SupervisorSection):
-    if _name.name.endswith("_timeout_s") or _name.name in ("fallback_hold_s",
-                                                             "obstacle_memory_s"):
+    if _name.name.endswith("_timeout_s") or _name.name in (
+            "fallback_hold_s", "fallback_hold_max_s", "obstacle_memory_s"):
         CHECKS[f"supervisor.{_name.name}"] = (_positive, "> 0")
 
 

@@ -238,6 +238,9 @@ class SupervisorConfig:
     upload_timeout_s: float = 15.0
     resume_timeout_s: float = 10.0
     fallback_hold_s: float = 3.0
+    # consecutive fallbacks (no revision accepted in between) hold 2× longer each, up to this
+    # (a static obstacle over the goal replanned every 5 s for 8 minutes otherwise)
+    fallback_hold_max_s: float = 30.0
     fallback: FallbackKind = FallbackKind.LOITER
     climb_m: float = 100.0
 
@@ -255,6 +258,12 @@ class SupervisorConfig:
             Phase.FALLBACK: self.fallback_hold_s,
         }.get(phase)
 
+    def fallback_hold(self, in_row: int) -> float:
+        """How long the `in_row`-th consecutive fallback holds before it replans, s:
+        `fallback_hold_s` doubled for each earlier one, at most `fallback_hold_max_s`."""
+        return min(self.fallback_hold_s * 2.0 ** max(in_row - 1, 0),
+                   max(self.fallback_hold_max_s, self.fallback_hold_s))
+
 
 @dataclass(frozen=True)
 class SupervisorState:
@@ -268,14 +277,17 @@ class SupervisorState:
     transitions: int = 0
     fell_back: bool = False  # FALLBACK was commanded since the last NOMINAL
     gave_up: bool = False  # NoProgress: the fallback is held (no replan, no resume)
+    fallbacks_in_row: int = 0  # fallbacks since the last accepted revision or NOMINAL
 
 
 def _go(state: SupervisorState, to: Phase, now_s: float, reason: str,
         actions: list[Action]) -> SupervisorState:
     actions.append(Transition(now_s, state.phase, to, reason))
+    nominal = to is Phase.NOMINAL
     return replace(state, phase=to, entered_s=now_s, reason=reason,
                    transitions=state.transitions + 1,
-                   fell_back=state.fell_back and to is not Phase.NOMINAL)
+                   fell_back=state.fell_back and not nominal,
+                   fallbacks_in_row=0 if nominal else state.fallbacks_in_row)
 
 
 def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reason: str,
@@ -283,7 +295,8 @@ def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reaso
     if state.phase in PLANNING_PHASES:
         actions.append(CancelPlan(state.plan_id))
     actions.append(CommandFallback(cfg.fallback, cfg.climb_m))
-    return _go(replace(state, fell_back=True), Phase.FALLBACK, now_s, reason, actions)
+    return _go(replace(state, fell_back=True, fallbacks_in_row=state.fallbacks_in_row + 1),
+               Phase.FALLBACK, now_s, reason, actions)
 
 
 def _plan(state: SupervisorState, now_s: float, reason: str,
@@ -343,6 +356,7 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
     elif isinstance(event, UploadFinished):
         if phase is Phase.UPLOAD:
             if event.outcome is UploadOutcome.ACCEPTED:
+                state = replace(state, fallbacks_in_row=0)
                 if state.fell_back:  # the autopilot is loitering/climbing/RTL: back to AUTO
                     actions.append(ResumeMission())
                 state = _go(state, Phase.RESUME, now, "revised mission verified", actions)
@@ -353,7 +367,8 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
         if phase is Phase.RESUME:
             state = _go(state, Phase.NOMINAL, now, "flying the revised mission", actions)
     elif isinstance(event, Tick):
-        limit = cfg.timeout_s(phase)
+        limit = cfg.fallback_hold(state.fallbacks_in_row) if phase is Phase.FALLBACK else \
+            cfg.timeout_s(phase)
         if limit is not None and now - state.entered_s > limit:
             if phase is Phase.RESUME:
                 state = _go(state, Phase.NOMINAL, now, "resume not confirmed in time; "

@@ -108,6 +108,33 @@ def test_fallback_hold_replans_or_resumes() -> None:
     assert cleared.phase is Phase.RESUME and ResumeMission() in actions
 
 
+def test_consecutive_fallbacks_back_off_and_an_accepted_revision_resets_them() -> None:
+    no = DecisionKind.NO_SOLUTION
+    state, _ = run([ThreatDetected(0.0, "x"), PlannerDecided(0.1, PlannerDecision(1, no))],
+                   ready())
+    t, holds = 0.1, []
+    for k in range(2, 8):  # each replan fails again: the hold doubles up to the maximum
+        entered = state.entered_s
+        before, _ = run([Tick(entered + CFG.fallback_hold(state.fallbacks_in_row) - 0.01)],
+                        state)
+        assert before.phase is Phase.FALLBACK
+        state, _ = run([Tick(entered + CFG.fallback_hold(state.fallbacks_in_row) + 0.01)],
+                       state)
+        assert state.phase is Phase.THREAT
+        holds.append(state.entered_s - entered)
+        t = state.entered_s + 0.1
+        state, _ = run([PlannerDecided(t, PlannerDecision(k, no))], state)
+        assert state.phase is Phase.FALLBACK and state.fallbacks_in_row == k
+    assert holds == pytest.approx([3.01, 6.01, 12.01, 24.01, 30.01, 30.01])
+    # a revision accepted: the next fallback holds the base time again
+    state, _ = run([Tick(t + 31.0)], state)
+    d = PlannerDecision(state.plan_id, DecisionKind.REROUTE, ((1.0, 2.0, 3.0),))
+    state, _ = run([PlannerDecided(t + 31.1, d), UploadFinished(t + 31.5,
+                                                               UploadOutcome.ACCEPTED)], state)
+    assert state.fallbacks_in_row == 0
+    assert CFG.fallback_hold(1) == CFG.fallback_hold_s
+
+
 def test_stale_telemetry_holds_commands_until_fresh() -> None:
     d = PlannerDecision(1, DecisionKind.REROUTE, ((1.0, 2.0, 3.0),))
     state, actions = run([Health(0.0, False), ThreatDetected(0.1, "x"), PlannerDecided(0.2, d)])

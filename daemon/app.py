@@ -20,7 +20,7 @@ import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -68,6 +68,8 @@ FIELD_REBUILD_S = 0.1  # a stream of contacts rebuilds the prisms at most this o
 MISSION_FRESH_S = 10.0
 TRACK_PERIOD_S = 1.0  # the flown track kept for the fallback's centres: one point a second
 TRACK_POINTS = 180
+PROMISE_TURN_FACTOR = 1.5  # a revision's route flown takes this × its length / speed
+PROMISE_CLIMB_MPS = 5.0  # ... plus its climbs at this rate (ArduPlane's TECS_CLMB_MAX)
 PROGRESS_M = 200.0  # progress: the distance to the mission's goal shrank by this much
 DEFAULT_MARGIN_M = 15.0  # the safety radius r without a map (a map's own inflation with one)
 LOOP_PERIOD_S = 0.01
@@ -605,23 +607,22 @@ class Daemon:
 
     def _progress_promise(self, now: float) -> float:
         """When the revision just verified, flown as planned, brings the aircraft PROGRESS_M
-        closer to the goal than its best so far (+ 20 s): a long detour that does lead
-        back is given its time; −inf if the planned route never gets closer."""
+        closer to the goal than its best so far: a long detour that does lead back is given
+        its time; −inf if the planned route never gets closer. The time is the route's
+        length to that point at the lower of ground- and airspeed, × PROMISE_TURN_FACTOR
+        (an autopilot's turns onto each leg fly longer than the polyline), plus the climb
+        or descent on the way at PROMISE_CLIMB_MPS, plus 20 s. Session 2 estimated it at the
+        ground speed alone: a layer change's 370 m helix climb (13 waypoints) downwind was
+        declared "no progress" a few seconds before it finished."""
         pose = self._pose()
         route = self._route_local()
         if pose is None or not route or self._progress_goal is None:
             return -math.inf
-        poly = np.array([[pose.x_m, pose.y_m], *[(x, y) for x, y, _z in route]])
-        seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-        s_m = np.concatenate([[0.0], np.cumsum(seg)])
-        q = np.arange(0.0, s_m[-1] + 1e-9, 50.0)
-        xy = np.column_stack([np.interp(q, s_m, poly[:, 0]), np.interp(q, s_m, poly[:, 1])])
-        d = np.hypot(xy[:, 0] - self._progress_goal[0], xy[:, 1] - self._progress_goal[1])
-        ok = np.flatnonzero(d < self._progress_best_m - PROGRESS_M)
-        if ok.size == 0:
-            return -math.inf
-        speed = max(self.telemetry.groundspeed_mps or self.cfg.aircraft.airspeed_mps, 10.0)
-        return now + float(q[ok[0]]) / speed + 20.0
+        air = self.cfg.aircraft.airspeed_mps
+        speed = max(min(self.telemetry.groundspeed_mps or air, air), 10.0)
+        dt = time_to_progress_s((pose.x_m, pose.y_m, pose.alt_amsl_m), route,
+                                self._progress_goal, self._progress_best_m - PROGRESS_M, speed)
+        return -math.inf if dt is None else now + dt
 
     def _check_resume(self, now: float) -> None:
         if self.state.phase is not sv.Phase.RESUME:
@@ -882,6 +883,30 @@ def climbing_fallback(kind: sv.FallbackKind, climb_m: float, alt_amsl_m: float,
     if target - alt_amsl_m > PLAN_ALT_TOL_M and sta_map.layer_of_altitude(target) is not None:
         return sv.FallbackKind.CLIMB, target - alt_amsl_m
     return kind, climb_m
+
+
+def time_to_progress_s(position: tuple[float, float, float],
+                       route: Sequence[tuple[float, float, float]],
+                       goal_xy: tuple[float, float], within_m: float,
+                       speed_mps: float) -> float | None:
+    """How long the aircraft at `position` (x_m, y_m, alt_amsl_m) flying `route` takes to be
+    within `within_m` of `goal_xy` (horizontally), s: the route's length to that point (50 m
+    samples) × PROMISE_TURN_FACTOR / `speed_mps`, plus the climbs and descents of the route
+    points on the way at PROMISE_CLIMB_MPS, plus 20 s; None if the route never gets there."""
+    poly = np.array([position[:2], *[(x, y) for x, y, _z in route]], dtype=float)
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    s_m = np.concatenate([[0.0], np.cumsum(seg)])
+    q = np.arange(0.0, s_m[-1] + 1e-9, 50.0)
+    xy = np.column_stack([np.interp(q, s_m, poly[:, 0]), np.interp(q, s_m, poly[:, 1])])
+    ok = np.flatnonzero(np.hypot(xy[:, 0] - goal_xy[0], xy[:, 1] - goal_xy[1]) < within_m)
+    if ok.size == 0:
+        return None
+    s_to = float(q[ok[0]])
+    alts = np.array([position[2], *[z for _x, _y, z in route]], dtype=float)
+    upto = int(np.searchsorted(s_m, s_to, side="right"))  # route points on the way, + next
+    climb_m = float(np.abs(np.diff(alts[:max(upto + 1, 2)])).sum())
+    return PROMISE_TURN_FACTOR * s_to / max(speed_mps, 1e-3) + climb_m / PROMISE_CLIMB_MPS \
+        + 20.0
 
 
 def no_progress_due(now: float, *, best_s: float, last_accept_s: float,

@@ -64,7 +64,7 @@ class SupervisorSection:
     progress_timeout_s: float = 60.0
     # ... and for this long however far a revision's own route promises progress later:
     # bounds the thrash of detours and layer changes around an obstacle over the goal
-    progress_hard_timeout_s: float = 120.0
+    progress_hard_timeout_s: float = 180.0
     # sensed obstacle points are remembered this long after they were last seen (static
     # obstacles; intruders are tracked apart)
     obstacle_memory_s: float = 300.0

@@ -13,7 +13,13 @@ import pytest
 import shapely
 
 from daemon import supervisor as sv
-from daemon.app import climbing_fallback, count_inlayer, escalate, no_progress_due
+from daemon.app import (
+    climbing_fallback,
+    count_inlayer,
+    escalate,
+    no_progress_due,
+    time_to_progress_s,
+)
 from daemon.config import DaemonConfig, parse
 from daemon.obstacles import ObstacleField
 from daemon.planner_adapter import DdrrtPort, ddrrt_params, planning_altitude
@@ -162,6 +168,26 @@ def test_no_progress_honours_a_promise_only_until_the_hard_timeout() -> None:
     # ... but each new revision's promise (the no_solution thrash) only up to the hard bound
     assert not no_progress_due(219.0, last_accept_s=215.0, promise_until_s=260.0, **kw)
     assert no_progress_due(221.0, last_accept_s=215.0, promise_until_s=260.0, **kw)
+
+
+def test_the_promise_counts_the_turns_and_the_climb_of_a_helix() -> None:
+    # 3 km straight at the goal at 30 m/s: 1.5 × 2800 m / 30 + 20 s (200 m short of 3 km)
+    goal = (0.0, 3000.0)
+    straight = time_to_progress_s((0.0, 0.0, 1600.0), [(0.0, 3000.0, 1600.0)], goal, 200.0,
+                                  30.0)
+    assert straight == pytest.approx(1.5 * 2800.0 / 30.0 + 20.0, abs=3.0)
+    # a 370 m helix climb in place first (12 points on a 160 m circle, 31 m each), then on
+    ang = np.linspace(0.0, 2 * np.pi, 13)[1:]
+    helix = [(160.0 * np.sin(a), 160.0 - 160.0 * np.cos(a), 1600.0 + 31.0 * (k + 1))
+             for k, a in enumerate(ang)]
+    climb = time_to_progress_s((0.0, 0.0, 1600.0), [*helix, (0.0, 3000.0, 1972.0)], goal,
+                               200.0, 30.0)
+    circle_m = 2 * np.pi * 160.0
+    assert climb == pytest.approx(1.5 * (circle_m + 2800.0) / 30.0 + 372.0 / 5.0 + 20.0,
+                                  rel=0.03)
+    # a route that never gets there promises nothing
+    assert time_to_progress_s((0.0, 0.0, 1600.0), [(3000.0, 0.0, 1600.0)], goal, 200.0,
+                              30.0) is None
 
 
 def test_the_hard_progress_timeout_is_not_shorter_than_the_soft_one() -> None:

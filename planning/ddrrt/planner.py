@@ -917,43 +917,47 @@ class DDRRT:
         goal = np.asarray(problem.goal_xy, float)
         pts = np.unique(np.asarray(run.blocked_xy[-16:], float).round(3), axis=0)
         tol = 3.0 * p.sdr_cut_chord_m
-        lines: list[tuple[np.ndarray, np.ndarray]] = [(q, np.array([0.0, 1.0])) for q in pts]
-        n_vertical = len(lines)
-        for i, j in itertools.combinations(range(pts.shape[0]), 2):
-            e = pts[j] - pts[i]
-            ln = float(np.hypot(e[0], e[1]))
-            if ln >= 10.0 * p.sdr_cut_chord_m:
-                lines.append((pts[i], e / ln))
-        # the best vertical line, then the best line at an angle (when it differs)
-        best: list[tuple[int, float, np.ndarray, np.ndarray, bool, bool] | None] = [None, None]
-        for k, (p0, d) in enumerate(lines):
-            if any(abs(float(q[0] @ (p0 - q[1]))) < p.sdr_cut_chord_m
-                   and abs(float(q[0] @ d)) < 0.02 for q in run.probed_lines):
-                continue  # (nearly) this line was probed already
-            nrm = np.array([-d[1], d[0]])
-            st = (tree_xy - p0) @ nrm
-            if st.max() < 0:
-                side = -1.0
-            elif st.min() > 0:
-                side = 1.0
-            else:
-                continue
-            window_ok = bool((((last_xy - p0) @ nrm) * side < 0).all())
-            layer_ok = p.layer_cut and bool(float((goal - p0) @ nrm) * side < 0
-                                            and (((all_xy - p0) @ nrm) * side > 0).all())
-            if not (window_ok or layer_ok):
-                continue
-            inliers = int((np.abs((pts - p0) @ nrm) <= tol).sum())
-            front = float(np.abs(st).min())
-            slot = 0 if k < n_vertical else 1
-            b = best[slot]
-            if b is None or (inliers, -front) > (b[0], -b[1]):
-                best[slot] = (inliers, front, p0, d, window_ok, layer_ok)
-        if best[0] is not None and best[1] is not None and best[1][0] <= best[0][0]:
-            best[1] = None  # the angled line explains no more blocked points
-        for cand in best:
-            if cand is not None and self._probe_line(run, sched, cand[2], cand[3], cand[4],
-                                                     cand[5]):
+        # candidate lines (vectorised): the verticals through the points, then the lines
+        # through pairs of points ≥ 10 chords apart
+        ii, jj = np.triu_indices(pts.shape[0], 1)
+        e = pts[jj] - pts[ii]
+        ln = np.hypot(e[:, 0], e[:, 1])
+        far = ln >= 10.0 * p.sdr_cut_chord_m
+        p0s = np.concatenate([pts, pts[ii[far]]])
+        ds = np.concatenate([np.tile([0.0, 1.0], (pts.shape[0], 1)),
+                             e[far] / ln[far, None]])
+        vertical = np.arange(p0s.shape[0]) < pts.shape[0]
+        nrm = np.column_stack([-ds[:, 1], ds[:, 0]])
+        off = (p0s * nrm).sum(axis=1)  # the line: nrm · x = off
+
+        def sd(xy: np.ndarray) -> np.ndarray:  # signed distances (len(xy), lines)
+            return xy @ nrm.T - off[None, :]
+
+        ok = np.ones(p0s.shape[0], bool)
+        for q_n, q_p in run.probed_lines:  # (nearly) a line probed already
+            ok &= ~((np.abs((p0s - q_p) @ q_n) < p.sdr_cut_chord_m)
+                    & (np.abs(ds @ q_n) < 0.02))
+        st = sd(tree_xy)
+        side = np.where(st.max(axis=0) < 0, -1.0, np.where(st.min(axis=0) > 0, 1.0, 0.0))
+        ok &= side != 0
+        window_ok = ((sd(last_xy) * side[None, :]) < 0).all(axis=0)
+        layer_ok = (p.layer_cut & (sd(goal[None, :])[0] * side < 0)
+                    & ((sd(all_xy) * side[None, :]) > 0).all(axis=0))
+        ok &= window_ok | layer_ok
+        inliers = (np.abs(sd(pts)) <= tol).sum(axis=0)
+        front = np.abs(st).min(axis=0)
+        # the best vertical line, then the best line at an angle if it explains more points
+        ranked: list[int] = []
+        for group in (vertical, ~vertical):
+            cand = np.flatnonzero(ok & group)
+            if cand.size:
+                order = np.lexsort((front[cand], -inliers[cand]))  # most inliers, then front
+                ranked.append(int(cand[order[0]]))
+        if len(ranked) == 2 and inliers[ranked[1]] <= inliers[ranked[0]]:
+            ranked.pop()
+        for k in ranked:
+            if self._probe_line(run, sched, p0s[k], ds[k], bool(window_ok[k]),
+                                bool(layer_ok[k])):
                 return
 
     def _probe_line(self, run: _Run, sched: SdrSchedule, p0: np.ndarray, d: np.ndarray,

@@ -195,7 +195,7 @@ class DdrrtParams:
     # followed through its string-pulled waypoints (`MapRouter.corridor_waypoints`, by the
     # map alone) instead of every centroid and portal midpoint; False: the source's.
     corridor_waypoints: bool = True
-    sdr_cut_probe_after: int = 12
+    sdr_cut_probe_after: int = 6
     sdr_cut_probes: int = 3
     sdr_cut_chord_m: float = 10.0
     layer_cut: bool = True

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 import time
 
 import numpy as np
@@ -103,8 +104,14 @@ def test_no_cut_is_declared_around_a_box_that_leaves_room(seed: int) -> None:
     res = _solve(case, seed)
     assert res.status is PlanStatus.EXACT
     assert not any("cut probe" in e.detail for e in res.events)
-    n_sdr = sum(1 for e in res.events if e.kind is EventKind.ENTER_SDR)
-    assert dict(res.checks_by_phase).get("cut_probe", 0) <= 3 * n_sdr
+    # at most `sdr_cut_probes` rounds per episode, two lines a round, one query per window
+    # cell (lateral cells included) a line crosses
+    bound = 0
+    for e in res.events:
+        if e.kind is EventKind.ENTER_SDR:
+            lateral = re.search(r"\+ (\d+) lateral", e.detail)
+            bound += 3 * 2 * (len(e.cells) + (int(lateral.group(1)) if lateral else 0))
+    assert dict(res.checks_by_phase).get("cut_probe", 0) <= bound
 
 
 def test_cut_probe_is_deterministic(wall: ex.Case) -> None:

@@ -249,6 +249,7 @@ class Daemon:
         self._progress_best_m = math.inf
         self._progress_best_s = 0.0
         self._last_accept_s = -math.inf
+        self._first_accept_s: float | None = None  # the first accepted since the last progress
         self._promise_until_s = -math.inf  # the last revision's own time to progress
         # in-layer revisions (continuations, reroutes) accepted since the last progress
         # toward the goal or the last layer change: the escalation count
@@ -456,6 +457,8 @@ class Daemon:
             d = self._revision_decision
             if rep.result is UploadResult.ACCEPTED:
                 self._last_accept_s = self._clock()
+                if self._first_accept_s is None or self._first_accept_s < self._progress_best_s:
+                    self._first_accept_s = self._last_accept_s
                 self._promise_until_s = self._progress_promise(self._last_accept_s)
                 pose = self._pose()
                 cur = self.telemetry.current_seq
@@ -576,19 +579,21 @@ class Daemon:
         return None
 
     def _check_progress(self, now: float, pose: Pose) -> None:
-        """NoProgress when revisions were flown (one accepted since the last progress) but
-        the aircraft has not got PROGRESS_M closer to the mission's last positioned item for
-        `progress_timeout_s` — later if the last revision's own route promises that progress
+        """NoProgress when revisions were flown (the first accepted since the last progress
+        at least `progress_timeout_s` ago) but the route left to fly (from the aircraft
+        through the mission's remaining positioned items) has not got PROGRESS_M shorter
+        since — later if the last revision's own route promises that progress
         (`_progress_promise`), but never later than `progress_hard_timeout_s`: a thrash of
         revisions that each promise progress (detours and layer changes around an obstacle
-        over the goal, seen piece by piece) ends in a held fallback."""
-        if self.mission is None or self.geo is None:
+        over the goal, seen piece by piece) ends in a held fallback. Session 2 measured the
+        straight-line distance to the goal from the last progress: a winding canyon route
+        flown as planned after one revision, and a first revision accepted after minutes of
+        loitering, were both declared "no progress" (campaign cases GC 42, SH 43)."""
+        route = self._route_local()
+        if not route:
             return
-        last = next((it for it in reversed(self.mission[1:]) if it.has_position), None)
-        if last is None:
-            return
-        goal = self.geo.to_local(last.lat_deg, last.lon_deg)
-        d = math.hypot(goal[0] - pose.x_m, goal[1] - pose.y_m)
+        goal = (route[-1][0], route[-1][1])
+        d = remaining_route_m((pose.x_m, pose.y_m), route)
         if self._progress_goal is None or math.hypot(goal[0] - self._progress_goal[0],
                                                      goal[1] - self._progress_goal[1]) > 1.0:
             self._progress_goal = goal
@@ -598,17 +603,17 @@ class Daemon:
             self.inlayer_revisions = 0
         sup = self.cfg.supervisor
         if not self.state.gave_up and no_progress_due(
-                now, best_s=self._progress_best_s, last_accept_s=self._last_accept_s,
+                now, best_s=self._progress_best_s, first_accept_s=self._first_accept_s,
                 promise_until_s=self._promise_until_s, timeout_s=sup.progress_timeout_s,
                 hard_timeout_s=sup.progress_hard_timeout_s):
-            self._step(sv.NoProgress(now, f"{d:.0f} m from the goal, no {PROGRESS_M:.0f} m "
-                                     f"closer in {now - self._progress_best_s:.0f} s of "
+            self._step(sv.NoProgress(now, f"{d:.0f} m of route left, not {PROGRESS_M:.0f} m "
+                                     f"less in {now - self._first_accept_s:.0f} s of "
                                      "revisions"))
 
     def _progress_promise(self, now: float) -> float:
-        """When the revision just verified, flown as planned, brings the aircraft PROGRESS_M
-        closer to the goal than its best so far: a long detour that does lead back is given
-        its time; −inf if the planned route never gets closer. The time is the route's
+        """When the revision just verified, flown as planned, leaves PROGRESS_M less route to
+        fly than the best so far: a long detour that does lead back is given its time; −inf
+        if it never does. The time is the route's
         length to that point at the lower of ground- and airspeed, × PROMISE_TURN_FACTOR
         (an autopilot's turns onto each leg fly longer than the polyline), plus the climb
         or descent on the way at PROMISE_CLIMB_MPS, plus 20 s. Session 2 estimated it at the
@@ -621,7 +626,7 @@ class Daemon:
         air = self.cfg.aircraft.airspeed_mps
         speed = max(min(self.telemetry.groundspeed_mps or air, air), 10.0)
         dt = time_to_progress_s((pose.x_m, pose.y_m, pose.alt_amsl_m), route,
-                                self._progress_goal, self._progress_best_m - PROGRESS_M, speed)
+                                self._progress_best_m - PROGRESS_M, speed)
         return -math.inf if dt is None else now + dt
 
     def _check_resume(self, now: float) -> None:
@@ -885,23 +890,27 @@ def climbing_fallback(kind: sv.FallbackKind, climb_m: float, alt_amsl_m: float,
     return kind, climb_m
 
 
+def remaining_route_m(position_xy: tuple[float, float],
+                      route: Sequence[tuple[float, float, float]]) -> float:
+    """The horizontal length of the route left to fly: from the aircraft to the first point
+    of `route`, then along it, m."""
+    poly = np.array([position_xy, *[(x, y) for x, y, _z in route]], dtype=float)
+    return float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
+
+
 def time_to_progress_s(position: tuple[float, float, float],
-                       route: Sequence[tuple[float, float, float]],
-                       goal_xy: tuple[float, float], within_m: float,
+                       route: Sequence[tuple[float, float, float]], remaining_m: float,
                        speed_mps: float) -> float | None:
-    """How long the aircraft at `position` (x_m, y_m, alt_amsl_m) flying `route` takes to be
-    within `within_m` of `goal_xy` (horizontally), s: the route's length to that point (50 m
-    samples) × PROMISE_TURN_FACTOR / `speed_mps`, plus the climbs and descents of the route
-    points on the way at PROMISE_CLIMB_MPS, plus 20 s; None if the route never gets there."""
-    poly = np.array([position[:2], *[(x, y) for x, y, _z in route]], dtype=float)
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    s_m = np.concatenate([[0.0], np.cumsum(seg)])
-    q = np.arange(0.0, s_m[-1] + 1e-9, 50.0)
-    xy = np.column_stack([np.interp(q, s_m, poly[:, 0]), np.interp(q, s_m, poly[:, 1])])
-    ok = np.flatnonzero(np.hypot(xy[:, 0] - goal_xy[0], xy[:, 1] - goal_xy[1]) < within_m)
-    if ok.size == 0:
+    """How long the aircraft at `position` (x_m, y_m, alt_amsl_m) flying `route` takes until
+    at most `remaining_m` of it is left (`remaining_route_m`), s: the length flown by then
+    × PROMISE_TURN_FACTOR / `speed_mps`, plus the climbs and descents of the route points on
+    the way at PROMISE_CLIMB_MPS, plus 20 s; None if `remaining_m` < 0 (the goal is nearer
+    than that)."""
+    if remaining_m < 0:
         return None
-    s_to = float(q[ok[0]])
+    poly = np.array([position[:2], *[(x, y) for x, y, _z in route]], dtype=float)
+    s_m = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+    s_to = max(float(s_m[-1]) - remaining_m, 0.0)
     alts = np.array([position[2], *[z for _x, _y, z in route]], dtype=float)
     upto = int(np.searchsorted(s_m, s_to, side="right"))  # route points on the way, + next
     climb_m = float(np.abs(np.diff(alts[:max(upto + 1, 2)])).sum())
@@ -909,16 +918,18 @@ def time_to_progress_s(position: tuple[float, float, float],
         + 20.0
 
 
-def no_progress_due(now: float, *, best_s: float, last_accept_s: float,
+def no_progress_due(now: float, *, best_s: float, first_accept_s: float | None,
                     promise_until_s: float, timeout_s: float, hard_timeout_s: float) -> bool:
     """The no-progress rule (ours, B6): a revision was accepted since the last progress
-    (`best_s`, the time the aircraft last got PROGRESS_M closer to the goal) and `timeout_s`
-    has passed since — unless the last revision's own route promises that progress by
-    `promise_until_s`, a promise honoured only until `hard_timeout_s` since the last
-    progress. Times in the daemon's clock, s."""
-    since = now - best_s
-    return last_accept_s >= best_s and since > timeout_s and (
-        now > promise_until_s or since > hard_timeout_s)
+    (`best_s`, when the route left to fly last got PROGRESS_M shorter; `first_accept_s`, the
+    first revision accepted after it) and `timeout_s` has passed since that revision —
+    unless the last revision's own route promises the progress by `promise_until_s`, a
+    promise honoured only until `hard_timeout_s` after that first revision. Times in the
+    daemon's clock, s."""
+    if first_accept_s is None or first_accept_s < best_s:
+        return False
+    since = now - first_accept_s
+    return since > timeout_s and (now > promise_until_s or since > hard_timeout_s)
 
 
 def count_inlayer(count: int, kind: sv.DecisionKind, level: bool = True) -> int:

@@ -332,7 +332,13 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
         state = replace(state, threat=False)
         if phase in PLANNING_PHASES:
             actions.append(CancelPlan(state.plan_id))
-            state = _go(state, Phase.NOMINAL, now, "threat cleared before a decision", actions)
+            if state.fell_back:  # a replan from a fallback: the autopilot loiters/RTLs
+                actions.append(ResumeMission())
+                state = _go(state, Phase.RESUME, now, "threat cleared before a decision: "
+                            "resume the mission", actions)
+            else:
+                state = _go(state, Phase.NOMINAL, now, "threat cleared before a decision",
+                            actions)
     elif isinstance(event, PlannerProgress):
         if phase in PLANNING_PHASES and event.plan_id == state.plan_id and \
                 _STAGE_ORDER.get(event.phase, -1) > _STAGE_ORDER[phase]:

@@ -108,6 +108,21 @@ def test_fallback_hold_replans_or_resumes() -> None:
     assert cleared.phase is Phase.RESUME and ResumeMission() in actions
 
 
+def test_a_threat_cleared_during_a_replan_from_a_fallback_resumes_the_mission() -> None:
+    """Campaign GC case 32: the crossing intruder passed while the daemon replanned from its
+    RTL fallback; the supervisor went back to NOMINAL and the aircraft flew home."""
+    state, _ = run([ThreatDetected(0.0, "x"),
+                    PlannerDecided(0.1, PlannerDecision(1, DecisionKind.NO_SOLUTION)),
+                    Tick(CFG.fallback_hold_s + 1)], ready())
+    assert state.phase is Phase.THREAT and state.fell_back
+    state, actions = run([ThreatCleared(5.0)], state)
+    assert state.phase is Phase.RESUME and ResumeMission() in actions
+    assert CancelPlan(2) in actions
+    # without a fallback before, a cleared threat just cancels the plan
+    plain, actions = run([ThreatDetected(0.0, "x"), ThreatCleared(0.5)], ready())
+    assert plain.phase is Phase.NOMINAL and ResumeMission() not in actions
+
+
 def test_consecutive_fallbacks_back_off_and_an_accepted_revision_resets_them() -> None:
     no = DecisionKind.NO_SOLUTION
     state, _ = run([ThreatDetected(0.0, "x"), PlannerDecided(0.1, PlannerDecision(1, no))],

@@ -18,6 +18,7 @@ from daemon.app import (
     count_inlayer,
     escalate,
     no_progress_due,
+    remaining_route_m,
     time_to_progress_s,
 )
 from daemon.config import DaemonConfig, parse
@@ -156,38 +157,41 @@ def test_escalation_counts_in_layer_revisions_and_resets_on_a_layer_change() -> 
 
 
 def test_no_progress_honours_a_promise_only_until_the_hard_timeout() -> None:
-    kw = dict(best_s=100.0, timeout_s=60.0, hard_timeout_s=120.0)
+    kw = dict(best_s=100.0, timeout_s=60.0, hard_timeout_s=180.0)
     # no revision accepted since the last progress: never due
-    assert not no_progress_due(1000.0, last_accept_s=90.0, promise_until_s=-np.inf, **kw)
-    # a revision flown, no promise: due after the timeout, not before
-    assert not no_progress_due(159.0, last_accept_s=110.0, promise_until_s=-np.inf, **kw)
-    assert no_progress_due(161.0, last_accept_s=110.0, promise_until_s=-np.inf, **kw)
+    assert not no_progress_due(1000.0, first_accept_s=None, promise_until_s=-np.inf, **kw)
+    assert not no_progress_due(1000.0, first_accept_s=90.0, promise_until_s=-np.inf, **kw)
+    # counted from the first revision after the progress (not from the progress: minutes
+    # of loitering before a first revision is accepted are not revisions flown)
+    assert not no_progress_due(169.0, first_accept_s=110.0, promise_until_s=-np.inf, **kw)
+    assert no_progress_due(171.0, first_accept_s=110.0, promise_until_s=-np.inf, **kw)
     # a promise of progress by 200 s postpones it ...
-    assert not no_progress_due(190.0, last_accept_s=150.0, promise_until_s=200.0, **kw)
-    assert no_progress_due(201.0, last_accept_s=150.0, promise_until_s=200.0, **kw)
+    assert not no_progress_due(190.0, first_accept_s=110.0, promise_until_s=200.0, **kw)
+    assert no_progress_due(201.0, first_accept_s=110.0, promise_until_s=200.0, **kw)
     # ... but each new revision's promise (the no_solution thrash) only up to the hard bound
-    assert not no_progress_due(219.0, last_accept_s=215.0, promise_until_s=260.0, **kw)
-    assert no_progress_due(221.0, last_accept_s=215.0, promise_until_s=260.0, **kw)
+    assert not no_progress_due(289.0, first_accept_s=110.0, promise_until_s=400.0, **kw)
+    assert no_progress_due(291.0, first_accept_s=110.0, promise_until_s=400.0, **kw)
 
 
-def test_the_promise_counts_the_turns_and_the_climb_of_a_helix() -> None:
-    # 3 km straight at the goal at 30 m/s: 1.5 × 2800 m / 30 + 20 s (200 m short of 3 km)
-    goal = (0.0, 3000.0)
-    straight = time_to_progress_s((0.0, 0.0, 1600.0), [(0.0, 3000.0, 1600.0)], goal, 200.0,
-                                  30.0)
-    assert straight == pytest.approx(1.5 * 2800.0 / 30.0 + 20.0, abs=3.0)
+def test_progress_is_the_route_left_to_fly_and_the_promise_counts_turns_and_climbs() -> None:
+    # a winding route flown as planned gets shorter even when the goal does not get nearer
+    route = [(0.0, 2000.0, 1600.0), (2000.0, 2000.0, 1600.0), (2000.0, 0.0, 1600.0)]
+    assert remaining_route_m((0.0, 0.0), route) == pytest.approx(6000.0)
+    assert remaining_route_m((0.0, 1500.0), route) == pytest.approx(4500.0)
+    # 3 km straight at 30 m/s, 200 m of progress wanted: 1.5 × 200 m / 30 + 20 s
+    straight = time_to_progress_s((0.0, 0.0, 1600.0), [(0.0, 3000.0, 1600.0)], 2800.0, 30.0)
+    assert straight == pytest.approx(1.5 * 200.0 / 30.0 + 20.0)
     # a 370 m helix climb in place first (12 points on a 160 m circle, 31 m each), then on
     ang = np.linspace(0.0, 2 * np.pi, 13)[1:]
     helix = [(160.0 * np.sin(a), 160.0 - 160.0 * np.cos(a), 1600.0 + 31.0 * (k + 1))
              for k, a in enumerate(ang)]
-    climb = time_to_progress_s((0.0, 0.0, 1600.0), [*helix, (0.0, 3000.0, 1972.0)], goal,
-                               200.0, 30.0)
-    circle_m = 2 * np.pi * 160.0
-    assert climb == pytest.approx(1.5 * (circle_m + 2800.0) / 30.0 + 372.0 / 5.0 + 20.0,
-                                  rel=0.03)
-    # a route that never gets there promises nothing
-    assert time_to_progress_s((0.0, 0.0, 1600.0), [(3000.0, 0.0, 1600.0)], goal, 200.0,
-                              30.0) is None
+    climb = time_to_progress_s((0.0, 0.0, 1600.0), [*helix, (0.0, 3000.0, 1972.0)], 2800.0,
+                               30.0)
+    circle_m = 12 * 2 * 160.0 * np.sin(np.pi / 12)  # the polygon's perimeter
+    assert climb == pytest.approx(1.5 * (circle_m + 200.0) / 30.0 + 372.0 / 5.0 + 20.0,
+                                  rel=0.01)
+    # no progress is possible within 200 m of the goal
+    assert time_to_progress_s((0.0, 0.0, 1600.0), [(0.0, 150.0, 1600.0)], -50.0, 30.0) is None
 
 
 def test_the_hard_progress_timeout_is_not_shorter_than_the_soft_one() -> None:

@@ -195,6 +195,7 @@ class DdrrtParams:
     # followed through its string-pulled waypoints (`MapRouter.corridor_waypoints`, by the
     # map alone) instead of every centroid and portal midpoint; False: the source's.
     corridor_waypoints: bool = True
+    corridor_margin_m: float | None = None  # legs cross portals this far from their ends (R)
     sdr_cut_probe_after: int = 6
     sdr_cut_probes: int = 3
     sdr_cut_chord_m: float = 10.0
@@ -370,7 +371,13 @@ class DDRRT:
         """The waypoints PDR follows along a new route (corridor-pulled when asked)."""
         assert self.router is not None
         if self.params.corridor_waypoints and isinstance(self.router, MapRouter):
-            return self.router.corridor_waypoints(route)
+            # a leg is closest to its cells' edges where it crosses a portal (the cells are
+            # convex), so this margin is the clearance a pulled leg keeps from the inflated
+            # obstacles (1 m grazed them: the daemon's threat monitor fired on every leg)
+            m = self.params.corridor_margin_m
+            if m is None:
+                m = max(self.params.turn_radius_m or 0.0, 1.0)
+            return self.router.corridor_waypoints(route, margin_m=m)
         return self.router.waypoints(route)
 
     def _arc_key(self, node: int, ext: Extension) -> tuple[int, int] | None:

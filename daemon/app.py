@@ -118,11 +118,17 @@ class PlannerWorker:
     """One thread that runs plan requests, newest first; results go to `events`."""
 
     def __init__(self, port: sv.PlannerPort, events: queue.Queue[Any], clock: Callable[[], float],
-                 budget_s: float) -> None:
+                 budget_s: float, min_polls: int = 0) -> None:
+        """`budget_s` of the daemon's clock per plan, enforced only after the planner polled
+        its stop condition `min_polls` times (the DDRRT polls once per sample): on a loaded
+        machine, or a simulation running N × real time, the budget would otherwise end
+        before the planner drew a handful of samples. Shutdown and cancellation stop it at
+        once."""
         self._port = port
         self._events = events
         self._clock = clock
         self._budget_s = budget_s
+        self._min_polls = min_polls
         self._requests: queue.Queue[sv.PlanRequest | None] = queue.Queue()
         self._cancelled: set[int] = set()
         self._stop = threading.Event()
@@ -149,8 +155,13 @@ class PlannerWorker:
             end = self._clock() + self._budget_s
             pid = req.plan_id
 
-            def stop(pid: int = pid, end: float = end) -> bool:
-                return self._stop.is_set() or pid in self._cancelled or self._clock() >= end
+            polls = [0]
+
+            def stop(pid: int = pid, end: float = end, polls: list[int] = polls) -> bool:
+                if self._stop.is_set() or pid in self._cancelled:
+                    return True
+                polls[0] += 1
+                return polls[0] > self._min_polls and self._clock() >= end
 
             def progress(phase: sv.Phase, pid: int = pid) -> None:
                 self._events.put(sv.PlannerProgress(self._clock(), pid, phase))
@@ -294,7 +305,8 @@ class Daemon:
                                subscribe_contacts=z.subscribe_contacts, clock=self._clock)
             self.bus = bus
             worker = PlannerWorker(self._planner_port, self._events, self._clock,
-                                   cfg.supervisor.planner_budget_s)
+                                   cfg.supervisor.planner_budget_s,
+                                   cfg.supervisor.planner_min_samples)
             self._worker = worker
             link.start()
             worker.start()

@@ -59,6 +59,9 @@ class SupervisorSection:
     fallback_hold_s: float = 3.0
     fallback_hold_max_s: float = 30.0  # consecutive fallbacks hold 2× longer each, up to this
     planner_budget_s: float = 0.5
+    # ... enforced only after the planner drew this many samples (a loaded machine or a
+    # simulation at N × real time must not starve it)
+    planner_min_samples: int = 200
     # revisions flown without getting PROGRESS_M closer to the mission's goal for this long:
     # fallback, held (the reroutes do not converge)
     progress_timeout_s: float = 60.0
@@ -134,6 +137,7 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "mavlink.connect": (lambda v: bool(v.strip()), "non-empty"),
     "supervisor.fallback": (lambda v: v in ("loiter", "climb", "rtl"), "loiter|climb|rtl"),
     "supervisor.layer_change_after": (lambda v: v >= 0, ">= 0"),
+    "supervisor.planner_min_samples": (lambda v: 0 <= v <= 100_000, "in 0..100000"),
     "supervisor.r_safe_m": (_positive, "> 0"),
     "supervisor.obstacle_clearance_m": (_positive, "> 0"),
     "supervisor.climb_m": (_positive, "> 0"),

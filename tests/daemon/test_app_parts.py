@@ -90,6 +90,31 @@ def test_planner_worker_reports_progress_and_decisions_and_survives_a_planner_bu
     assert "planner bug" in got[2].decision.reason
 
 
+def test_the_budget_holds_only_after_the_minimum_samples_but_cancel_stops_at_once() -> None:
+    class _Counting:
+        def __init__(self) -> None:
+            self.polls = 0
+
+        def plan(self, request, stop, progress):
+            while not stop():
+                self.polls += 1
+            return sv.PlannerDecision(request.plan_id, sv.DecisionKind.NO_SOLUTION)
+
+    events: queue.Queue = queue.Queue()
+    port = _Counting()
+    # a clock already past every deadline: only the floor keeps the planner going
+    t = iter(range(10**9))
+    w = PlannerWorker(port, events, lambda: float(next(t)) * 1e3, budget_s=0.001,
+                      min_polls=150)
+    w.start()
+    try:
+        w.submit(_request(1))
+        assert isinstance(events.get(timeout=3), sv.PlannerDecided)
+    finally:
+        w.close()
+    assert port.polls == 150
+
+
 def test_a_cancelled_plan_stops_early_and_reports_nothing() -> None:
     events: queue.Queue = queue.Queue()
     w = PlannerWorker(_SlowPort(), events, time.monotonic, budget_s=30.0)

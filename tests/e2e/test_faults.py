@@ -57,9 +57,12 @@ def consistent(mission: tuple, goal: object) -> str:
     seqs = [it.seq for it in mission]
     if seqs != list(range(len(mission))):
         return f"seq not contiguous: {seqs}"
-    last = mission[-1]
-    if last.command == MAV_CMD_NAV_LOITER_UNLIM:
+    # cut by a guard (daemon.mission_client: a loiter without limit written before the new
+    # tail, replaced last): nothing behind it is flown, so the items there may be a
+    # half-written tail (a growing mission is written one item per partial write)
+    if any(it.command == MAV_CMD_NAV_LOITER_UNLIM for it in mission[1:]):
         return ""
+    last = mission[-1]
     # the goal's position; its altitude may change: a layer change keeps the rest of the
     # route, the goal included, in the new layer (daemon.planner_adapter rest_alt_amsl_m)
     if (last.x_e7, last.y_e7) == tuple(goal)[:2] and 0.0 < last.z_m < 9000.0:

@@ -52,7 +52,7 @@ from daemon.obstacles import (
     accounted_mask,
     nearest_layer,
 )
-from daemon.planner_adapter import PLAN_ALT_TOL_M
+from daemon.planner_adapter import PLAN_ALT_TOL_M, route_length_m
 from daemon.sdnotify import Notifier
 from daemon.telemetry import TelemetryModel
 from strata.errors import UserError
@@ -259,7 +259,6 @@ class Daemon:
         self._progress_goal: tuple[float, float] | None = None
         self._progress_best_m = math.inf
         self._progress_best_s = 0.0
-        self._last_accept_s = -math.inf
         self._first_accept_s: float | None = None  # the first accepted since the last progress
         self._promise_until_s = -math.inf  # the last revision's own time to progress
         # in-layer revisions (continuations, reroutes) accepted since the last progress
@@ -468,10 +467,10 @@ class Daemon:
                 self._set_mission(rep.mission, rep.result.value)
             d = self._revision_decision
             if rep.result is UploadResult.ACCEPTED:
-                self._last_accept_s = self._clock()
+                accepted_s = self._clock()
                 if self._first_accept_s is None or self._first_accept_s < self._progress_best_s:
-                    self._first_accept_s = self._last_accept_s
-                self._promise_until_s = self._progress_promise(self._last_accept_s)
+                    self._first_accept_s = accepted_s
+                self._promise_until_s = self._progress_promise(accepted_s)
                 pose = self._pose()
                 cur = self.telemetry.current_seq
                 if pose is not None and cur is not None:
@@ -605,7 +604,7 @@ class Daemon:
         if not route:
             return
         goal = (route[-1][0], route[-1][1])
-        d = remaining_route_m((pose.x_m, pose.y_m), route)
+        d = route_length_m((pose.x_m, pose.y_m, pose.alt_amsl_m), np.asarray(route))
         if self._progress_goal is None or math.hypot(goal[0] - self._progress_goal[0],
                                                      goal[1] - self._progress_goal[1]) > 1.0:
             self._progress_goal = goal
@@ -902,22 +901,14 @@ def climbing_fallback(kind: sv.FallbackKind, climb_m: float, alt_amsl_m: float,
     return kind, climb_m
 
 
-def remaining_route_m(position_xy: tuple[float, float],
-                      route: Sequence[tuple[float, float, float]]) -> float:
-    """The horizontal length of the route left to fly: from the aircraft to the first point
-    of `route`, then along it, m."""
-    poly = np.array([position_xy, *[(x, y) for x, y, _z in route]], dtype=float)
-    return float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
-
-
 def time_to_progress_s(position: tuple[float, float, float],
                        route: Sequence[tuple[float, float, float]], remaining_m: float,
                        speed_mps: float) -> float | None:
     """How long the aircraft at `position` (x_m, y_m, alt_amsl_m) flying `route` takes until
-    at most `remaining_m` of it is left (`remaining_route_m`), s: the length flown by then
-    × PROMISE_TURN_FACTOR / `speed_mps`, plus the climbs and descents of the route points on
-    the way at PROMISE_CLIMB_MPS, plus 20 s; None if `remaining_m` < 0 (the goal is nearer
-    than that)."""
+    at most `remaining_m` of it is left (`planner_adapter.route_length_m`), s: the length
+    flown by then × PROMISE_TURN_FACTOR / `speed_mps`, plus the climbs and descents of the
+    route points on the way at PROMISE_CLIMB_MPS, plus 20 s; None if `remaining_m` < 0 (the
+    goal is nearer than that)."""
     if remaining_m < 0:
         return None
     poly = np.array([position[:2], *[(x, y) for x, y, _z in route]], dtype=float)

@@ -315,9 +315,6 @@ class PointMemory:
     def __len__(self) -> int:
         return len(self._slot)
 
-    def __bool__(self) -> bool:
-        return bool(self._slot)
-
 
 def accounted_mask(points: np.ndarray, accounted: Iterable[tuple[int, int, int]],
                    cell_m: float = CELL_M, cell_z_m: float = CELL_Z_M) -> np.ndarray:

@@ -249,13 +249,16 @@ class SupervisorConfig:
             if name.endswith("_s") and not value > 0:
                 raise ValueError(f"SupervisorConfig.{name} must be > 0, got {value}")
 
-    def timeout_s(self, phase: Phase) -> float | None:
+    def timeout_s(self, phase: Phase, fallbacks_in_row: int = 1) -> float | None:
+        """How long `phase` may last, s (None: no limit); FALLBACK's hold backs off with the
+        consecutive fallbacks (`fallback_hold`)."""
+        if phase is Phase.FALLBACK:
+            return self.fallback_hold(fallbacks_in_row)
         return {
             Phase.THREAT: self.threat_timeout_s, Phase.SDR: self.sdr_timeout_s,
             Phase.REROUTE: self.reroute_timeout_s,
             Phase.LAYER_CHANGE: self.layer_change_timeout_s,
             Phase.UPLOAD: self.upload_timeout_s, Phase.RESUME: self.resume_timeout_s,
-            Phase.FALLBACK: self.fallback_hold_s,
         }.get(phase)
 
     def fallback_hold(self, in_row: int) -> float:
@@ -373,8 +376,7 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
         if phase is Phase.RESUME:
             state = _go(state, Phase.NOMINAL, now, "flying the revised mission", actions)
     elif isinstance(event, Tick):
-        limit = cfg.fallback_hold(state.fallbacks_in_row) if phase is Phase.FALLBACK else \
-            cfg.timeout_s(phase)
+        limit = cfg.timeout_s(phase, state.fallbacks_in_row)
         if limit is not None and now - state.entered_s > limit:
             if phase is Phase.RESUME:
                 state = _go(state, Phase.NOMINAL, now, "resume not confirmed in time; "

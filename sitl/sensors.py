@@ -187,8 +187,9 @@ def _first_returns(pose: OwnPose, rel: np.ndarray, sheet: DetectionSheet,
     if count <= 0 or len(rel) == 0:
         return np.zeros((0, 3))
     r2 = np.einsum("ij,ij->i", rel, rel)
-    order = np.lexsort((r2, sheet_bins(pose, rel, sheet)))
-    rel, bins = rel[order], sheet_bins(pose, rel[order], sheet)
+    bins = sheet_bins(pose, rel, sheet)
+    order = np.lexsort((r2, bins))
+    rel, bins, r2 = rel[order], bins[order], r2[order]
     start = np.flatnonzero(np.r_[True, bins[1:] != bins[:-1]])  # each bin's nearest row
     end = np.r_[start[1:], len(bins)]
     cand = start.copy()
@@ -203,9 +204,8 @@ def _first_returns(pose: OwnPose, rel: np.ndarray, sheet: DetectionSheet,
         vis = line_of_sight(pose, rel[cand[todo]], terrain)
         found[todo[vis]] = True
         cand[todo[~vis]] += 1
-    hits = rel[cand[found]]
-    hits = hits[np.argsort(np.einsum("ij,ij->i", hits, hits), kind="stable")]
-    return hits[:count]
+    rows = cand[found]
+    return rel[rows[np.argsort(r2[rows], kind="stable")]][:count]
 
 
 def sense_obstacles(pose: OwnPose, obstacles: Sequence[Obstacle], surfaces: SurfaceSamples,

@@ -96,13 +96,22 @@ class MapRouter:
         except nx.NetworkXNoPath:
             return []
 
-    def portal_midpoint(self, a: int, b: int) -> np.ndarray:
+    def portal_index(self, a: int, b: int) -> int:
+        """Index of the portal between cells a and b in the map's portal arrays, or −1."""
         pc = self.sta_map.portal_cells
         lo, hi = min(a, b), max(a, b)
         idx = np.flatnonzero((pc[:, 0] == lo) & (pc[:, 1] == hi))
-        if idx.size == 0:
+        return int(idx[0]) if idx.size else -1
+
+    def portal_segment(self, a: int, b: int) -> np.ndarray:
+        """(x, y_lo, y_hi) of the portal between cells a and b (ValueError if none)."""
+        i = self.portal_index(a, b)
+        if i < 0:
             raise ValueError(f"cells {a} and {b} share no portal")
-        x, ylo, yhi = self.sta_map.portal_seg[idx[0]]
+        return np.asarray(self.sta_map.portal_seg[i], float)
+
+    def portal_midpoint(self, a: int, b: int) -> np.ndarray:
+        x, ylo, yhi = self.portal_segment(a, b)
         return np.array([x, 0.5 * (ylo + yhi)])
 
     def waypoints(self, route: tuple[int, ...]) -> np.ndarray:
@@ -125,13 +134,8 @@ class MapRouter:
         wp = self.waypoints(route)
         if len(route) < 2:
             return wp
-        seg = []
-        for a, b in itertools.pairwise(route):
-            pc = self.sta_map.portal_cells
-            lo, hi = min(a, b), max(a, b)
-            idx = np.flatnonzero((pc[:, 0] == lo) & (pc[:, 1] == hi))
-            seg.append(self.sta_map.portal_seg[int(idx[0])])
-        portals = np.asarray(seg, float)  # portal k sits between waypoints 2k and 2k + 2
+        # portal k sits between waypoints 2k and 2k + 2
+        portals = np.array([self.portal_segment(a, b) for a, b in itertools.pairwise(route)])
 
         def clear(i: int, j: int) -> bool:
             p, q = wp[i], wp[j]
@@ -259,12 +263,6 @@ class RoutesRouter(MapRouter):
 
             self._route_graphs[layer] = RouteGraph(self.sta_map, [layer])
         return self._route_graphs[layer]
-
-    def portal_index(self, a: int, b: int) -> int:
-        pc = self.sta_map.portal_cells
-        lo, hi = min(a, b), max(a, b)
-        idx = np.flatnonzero((pc[:, 0] == lo) & (pc[:, 1] == hi))
-        return int(idx[0]) if idx.size else -1
 
     def alternatives(self, from_cell: int, to_cell: int, k: int,
                      excluded: Iterable[Transition] = ()) -> list[tuple[int, ...]]:

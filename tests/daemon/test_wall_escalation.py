@@ -18,12 +18,11 @@ from daemon.app import (
     count_inlayer,
     escalate,
     no_progress_due,
-    remaining_route_m,
     time_to_progress_s,
 )
 from daemon.config import DaemonConfig, parse
 from daemon.obstacles import ObstacleField
-from daemon.planner_adapter import DdrrtPort, ddrrt_params, planning_altitude
+from daemon.planner_adapter import DdrrtPort, ddrrt_params, planning_altitude, route_length_m
 from strata.errors import UserError
 
 R_MAP = 15.0
@@ -176,8 +175,8 @@ def test_no_progress_honours_a_promise_only_until_the_hard_timeout() -> None:
 def test_progress_is_the_route_left_to_fly_and_the_promise_counts_turns_and_climbs() -> None:
     # a winding route flown as planned gets shorter even when the goal does not get nearer
     route = [(0.0, 2000.0, 1600.0), (2000.0, 2000.0, 1600.0), (2000.0, 0.0, 1600.0)]
-    assert remaining_route_m((0.0, 0.0), route) == pytest.approx(6000.0)
-    assert remaining_route_m((0.0, 1500.0), route) == pytest.approx(4500.0)
+    assert route_length_m((0.0, 0.0, 1600.0), np.array(route)) == pytest.approx(6000.0)
+    assert route_length_m((0.0, 1500.0, 1600.0), np.array(route)) == pytest.approx(4500.0)
     # 3 km straight at 30 m/s, 200 m of progress wanted: 1.5 × 200 m / 30 + 20 s
     straight = time_to_progress_s((0.0, 0.0, 1600.0), [(0.0, 3000.0, 1600.0)], 2800.0, 30.0)
     assert straight == pytest.approx(1.5 * 200.0 / 30.0 + 20.0)

@@ -30,6 +30,7 @@ import numpy as np
 from daemon import supervisor as sv
 from daemon.config import DaemonConfig, read_signing_key
 from daemon.contacts import ContactSource, IntruderTracker, ObstaclePoint, Pose, obstacle_points
+from daemon.escape import clearance_depth_m, plan_escape
 from daemon.fallback import FallbackChoice, FallbackPlan, LoiterChecker, choose_fallback
 from daemon.link import LinkEvent, LinkKeeper, MavlinkLink, default_streams
 from daemon.logs import DecisionLog, TlogWriter
@@ -72,6 +73,7 @@ PROMISE_TURN_FACTOR = 1.5  # a revision's route flown takes this × its length /
 PROMISE_CLIMB_MPS = 5.0  # ... plus its climbs at this rate (ArduPlane's TECS_CLMB_MAX)
 PROGRESS_M = 200.0  # progress: the distance to the mission's goal shrank by this much
 DEFAULT_MARGIN_M = 15.0  # the safety radius r without a map (a map's own inflation with one)
+ESCAPE_EXIT_M = 20.0  # out of the sensed clearance: this far outside it (hysteresis), m
 LOOP_PERIOD_S = 0.01
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
                               "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK",
@@ -220,7 +222,7 @@ class Daemon:
             upload_timeout_s=s.upload_timeout_s, resume_timeout_s=s.resume_timeout_s,
             fallback_hold_s=s.fallback_hold_s,
             fallback_hold_max_s=s.fallback_hold_max_s, fallback=sv.FallbackKind(s.fallback),
-            climb_m=s.climb_m)
+            climb_m=s.climb_m, escape=s.escape)
         self.state = sv.SupervisorState()
         self.telemetry = TelemetryModel(autopilot_sysid=cfg.mavlink.target_system or None)
         self.mission: Mission | None = None  # last verified mission on the autopilot
@@ -269,6 +271,9 @@ class Daemon:
         # sets the leg's origin to the aircraft's position on a change of current item)
         self._leg_origin: tuple[int, tuple[float, float, float]] | None = None
         self.on_upload: Callable[[UploadResult, float], None] | None = None
+        self._escape_world: Any = None  # the map's collision world alone (escape legs)
+        self._escape_last_seq: int | None = None  # the escape leg's last item, once written
+        self.clearance_depth_m = math.inf  # the last `clearance_depth_m` of the aircraft
         self.ready = threading.Event()
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -427,6 +432,7 @@ class Daemon:
                 self._on_decision(ev.decision)
             self._step(ev)
         self._check_resume(now)
+        self._check_escape_flown(now)
         self._step(sv.Tick(now))
         self._publish(now)
 
@@ -475,6 +481,9 @@ class Daemon:
                 cur = self.telemetry.current_seq
                 if pose is not None and cur is not None:
                     self._leg_origin = (cur, (pose.x_m, pose.y_m, pose.alt_amsl_m))
+            if rep.result is UploadResult.ACCEPTED and d is not None and \
+                    d.kind is sv.DecisionKind.ESCAPE and self._revision_first_new is not None:
+                self._escape_last_seq = self._revision_first_new + len(d.waypoints) - 1
             if rep.result is UploadResult.ACCEPTED and d is not None:
                 pose = self._pose()
                 level = pose is None or not d.waypoints or \
@@ -514,12 +523,40 @@ class Daemon:
                     return
 
     # -- the supervisor --------------------------------------------------------------------
+    def sensed_prisms(self, field: ObstacleField) -> tuple[Any, ...]:
+        """The sensed prisms as the planner's world holds them (`unknown_tops` with a map)."""
+        if self._map is None:
+            return field.prisms
+        from daemon.planner_adapter import unknown_tops
+
+        return unknown_tops(self._map, field.prisms)
+
+    def _watch_inside(self, now: float, pose: Pose, field: ObstacleField) -> None:
+        """The escape rule's detection: the aircraft's signed distance to the sensed
+        clearance (`daemon.escape.clearance_depth_m`, the planner's prisms inflated by r);
+        `InsideClearance` when it goes below 0, and when it is back above ESCAPE_EXIT_M."""
+        if not self.cfg.supervisor.escape:
+            return
+        depth = float(clearance_depth_m(np.array([[pose.x_m, pose.y_m]]), pose.alt_amsl_m,
+                                        self.sensed_prisms(field), self.margin_m)[0])
+        self.clearance_depth_m = depth
+        where = f"{-depth:.0f} m inside" if depth < 0 else f"{depth:.0f} m outside"
+        if not self.state.inside and depth < 0.0:
+            self._note("clearance", inside=True, depth_m=round(depth, 1))
+            self._step(sv.InsideClearance(now, True, f"{where} at {pose.alt_amsl_m:.0f} m"))
+        elif self.state.inside and depth >= ESCAPE_EXIT_M:
+            self._note("clearance", inside=False, depth_m=round(min(depth, 1e6), 1))
+            self._step(sv.InsideClearance(now, False, where))
+
     def _watch_threats(self, now: float) -> None:
         pose = self._pose()
-        route = self._route_local()
-        if pose is None or route is None:
+        if pose is None:
             return
         field = self.obstacle_field(now, pose)
+        self._watch_inside(now, pose, field)
+        route = self._route_local()
+        if route is None:
+            return
         acc = accounted_mask(field.points, self._accounted)
         boxes = _key_boxes(sorted(self._accounted), self.grow_m + 0.7 * self.margin_m,
                            PAD_Z_M + 0.7 * self.margin_m) if acc.any() else None
@@ -678,6 +715,55 @@ class Daemon:
         elif isinstance(a, sv.ResumeMission):
             self.loiter = None
             self._set_mode(MODE_AUTO)
+        elif isinstance(a, sv.CommandEscape):
+            self._escape(a)
+
+    def _escape(self, a: sv.CommandEscape) -> None:
+        """Compute the escape leg (`daemon.escape.plan_escape`) from the aircraft's pose,
+        the sensed field and the map's world; answer the supervisor with `EscapePlanned`
+        (a decision of kind ESCAPE: the leg's waypoints before the current item, the rest
+        of the mission after them)."""
+        now = self._clock()
+        pose = self._pose()
+        if pose is None:
+            self._events.put(sv.EscapePlanned(now, a.plan_id, None, "no position"))
+            return
+        field = self.obstacle_field(now, pose, fresh=True)
+        if self._map is not None and self._escape_world is None:
+            from planning.collision import CollisionWorld
+
+            self._escape_world = CollisionWorld.from_map(self._map)
+        ac = self.cfg.aircraft
+        v = max(self.telemetry.airspeed_mps or ac.airspeed_mps, ac.airspeed_mps)
+        from daemon.planner_adapter import turn_radius_m
+
+        course = math.atan2(pose.vy_mps, pose.vx_mps) if math.hypot(
+            pose.vx_mps, pose.vy_mps) > 1.0 else math.pi / 2 - pose.yaw_rad
+        t0 = time.perf_counter()
+        res = plan_escape((pose.x_m, pose.y_m, pose.alt_amsl_m), course, points=field.points,
+                          prisms=self.sensed_prisms(field), margin_m=self.margin_m,
+                          clearance_m=self.cfg.supervisor.obstacle_clearance_m,
+                          turn_radius_m=turn_radius_m(v + 5.0, ac.max_bank_deg),
+                          world=self._escape_world)
+        leg = res.leg
+        self._note("escape", plan_id=a.plan_id, reason=res.reason, why=a.reason,
+                   depth_m=round(self.clearance_depth_m, 1) if math.isfinite(
+                       self.clearance_depth_m) else None,
+                   waypoints=None if leg is None else leg.waypoints,
+                   cost_s=round(time.perf_counter() - t0, 4))
+        d = None if leg is None else sv.PlannerDecision(
+            a.plan_id, sv.DecisionKind.ESCAPE, leg.waypoints, rejoin_index=0,
+            replace_current=True, reason=res.reason)
+        self._events.put(sv.EscapePlanned(now, a.plan_id, d, res.reason))
+
+    def _check_escape_flown(self, now: float) -> None:
+        """`EscapeFlown` once the autopilot's current item is past the escape leg's last."""
+        if self.state.phase is not sv.Phase.ESCAPE_LEG or self._escape_last_seq is None:
+            return
+        cur = self.telemetry.current_seq
+        if cur is not None and cur > self._escape_last_seq:
+            self._escape_last_seq = None
+            self._step(sv.EscapeFlown(now))
 
     def _plan_request(self, plan_id: int, reason: str) -> sv.PlanRequest | None:
         pose = self._pose()

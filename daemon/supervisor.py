@@ -7,7 +7,18 @@ REROUTE (SDR failed: another cell route on the layer, B6) → LAYER_CHANGE (no r
 layer: combined layers, B6) → UPLOAD (the revised mission goes to the autopilot through the
 guarded revision sequence) → RESUME (the aircraft flies the revised mission) → NOMINAL.
 FALLBACK (loiter in the last safe cell, climb, or RTL — configured) is entered when the
-planner has no solution, the upload fails, or any phase times out. Every phase has a
+planner has no solution, the upload fails, or any phase times out.
+
+The escape rule (ours, `daemon.escape`): the daemon reports, as `InsideClearance` events,
+when the aircraft enters the clearance of the sensed obstacle field (the planner's
+inflated prisms: no plan can start there, no loiter circle through it is clear) and when it
+is out again by a margin. While inside, every plan request and every fallback — and the
+entry itself, flying the mission or a fallback — becomes ESCAPE instead: the daemon
+computes a flyable leg out (`CommandEscape` → `EscapePlanned`), the leg is written through
+the guarded revision (`UploadRevision`, phase ESCAPE), then flown (ESCAPE_LEG) until the
+aircraft is out; then the normal sequence resumes from outside (a plan, or the held
+fallback after `NoProgress`). No clear escape heading, a failed upload, the leg flown
+without getting out, or a timeout: the fallback as before. Every phase has a
 timeout except NOMINAL (the steady state) and every transition produces a `Transition`
 action carrying its reason, which the daemon writes to the decision log.
 
@@ -35,6 +46,8 @@ class Phase(enum.Enum):
     UPLOAD = "upload"
     RESUME = "resume"
     FALLBACK = "fallback"
+    ESCAPE = "escape"  # leaving the sensed clearance: the leg is computed and written
+    ESCAPE_LEG = "escape_leg"  # ... and flown until the aircraft is out
 
 
 PLANNING_PHASES = (Phase.THREAT, Phase.SDR, Phase.REROUTE, Phase.LAYER_CHANGE)
@@ -52,6 +65,7 @@ class DecisionKind(enum.Enum):
     REROUTE = "reroute"  # another cell route on the same layer
     LAYER_CHANGE = "layer_change"  # the route continues on another layer
     NO_SOLUTION = "no_solution"
+    ESCAPE = "escape"  # not the planner's: the leg out of the sensed clearance
 
 
 class UploadOutcome(enum.Enum):
@@ -183,8 +197,37 @@ class NoProgress:
     reason: str
 
 
+@dataclass(frozen=True)
+class InsideClearance:
+    """The aircraft entered (`inside`) the clearance of the sensed obstacle field, or left
+    it by the exit margin (not `inside`); `reason` says where (for the decision log)."""
+
+    now_s: float
+    inside: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class EscapePlanned:
+    """The daemon's answer to `CommandEscape`: the leg as a decision (kind ESCAPE, its
+    waypoints before the current item), or None when no escape heading is clear."""
+
+    now_s: float
+    plan_id: int
+    decision: PlannerDecision | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class EscapeFlown:
+    """The autopilot passed the escape leg's last waypoint."""
+
+    now_s: float
+
+
 Event = (Tick | ThreatDetected | ThreatCleared | PlannerProgress | PlannerDecided |
-         UploadFinished | ResumeConfirmed | Health | NoProgress)
+         UploadFinished | ResumeConfirmed | Health | NoProgress | InsideClearance |
+         EscapePlanned | EscapeFlown)
 
 
 # -- actions -----------------------------------------------------------------------------------
@@ -219,11 +262,20 @@ class CommandFallback:
 
 
 @dataclass(frozen=True)
+class CommandEscape:
+    """Compute the escape leg out of the sensed clearance (answer: `EscapePlanned`)."""
+
+    plan_id: int
+    reason: str
+
+
+@dataclass(frozen=True)
 class ResumeMission:
     """Switch the autopilot back to AUTO (after a fallback)."""
 
 
-Action = Transition | RequestPlan | CancelPlan | UploadRevision | CommandFallback | ResumeMission
+Action = (Transition | RequestPlan | CancelPlan | UploadRevision | CommandFallback |
+          ResumeMission | CommandEscape)
 COMMANDS = (UploadRevision, CommandFallback, ResumeMission)
 
 
@@ -243,6 +295,10 @@ class SupervisorConfig:
     fallback_hold_max_s: float = 30.0
     fallback: FallbackKind = FallbackKind.LOITER
     climb_m: float = 100.0
+    # flying the escape leg (after it is written) lasts at most this long; then, still
+    # inside, the fallback
+    escape_leg_timeout_s: float = 60.0
+    escape: bool = True  # the escape rule (False: plan and fall back from inside, as before)
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -259,6 +315,7 @@ class SupervisorConfig:
             Phase.REROUTE: self.reroute_timeout_s,
             Phase.LAYER_CHANGE: self.layer_change_timeout_s,
             Phase.UPLOAD: self.upload_timeout_s, Phase.RESUME: self.resume_timeout_s,
+            Phase.ESCAPE: self.upload_timeout_s, Phase.ESCAPE_LEG: self.escape_leg_timeout_s,
         }.get(phase)
 
     def fallback_hold(self, in_row: int) -> float:
@@ -281,6 +338,8 @@ class SupervisorState:
     fell_back: bool = False  # FALLBACK was commanded since the last NOMINAL
     gave_up: bool = False  # NoProgress: the fallback is held (no replan, no resume)
     fallbacks_in_row: int = 0  # fallbacks since the last accepted revision or NOMINAL
+    inside: bool = False  # the aircraft is inside the sensed clearance (`InsideClearance`)
+    escapes: int = 0  # escape legs commanded
 
 
 def _go(state: SupervisorState, to: Phase, now_s: float, reason: str,
@@ -294,7 +353,12 @@ def _go(state: SupervisorState, to: Phase, now_s: float, reason: str,
 
 
 def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reason: str,
-              actions: list[Action]) -> SupervisorState:
+              actions: list[Action], *, escape: bool = True) -> SupervisorState:
+    """FALLBACK — or first ESCAPE when the aircraft is inside the sensed clearance
+    (`escape`: not when the escape itself failed)."""
+    if escape and cfg.escape and state.inside:
+        return _escape(state, now_s, f"{reason}; inside the sensed clearance: escape first",
+                       actions)
     if state.phase in PLANNING_PHASES:
         actions.append(CancelPlan(state.plan_id))
     actions.append(CommandFallback(cfg.fallback, cfg.climb_m))
@@ -302,8 +366,22 @@ def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reaso
                Phase.FALLBACK, now_s, reason, actions)
 
 
-def _plan(state: SupervisorState, now_s: float, reason: str,
-          actions: list[Action]) -> SupervisorState:
+def _escape(state: SupervisorState, now_s: float, reason: str,
+            actions: list[Action]) -> SupervisorState:
+    """Ask for the escape leg (a new plan id: a planner answer still on its way is stale)."""
+    if state.phase in PLANNING_PHASES:
+        actions.append(CancelPlan(state.plan_id))
+    state = replace(state, plan_id=state.plan_id + 1, escapes=state.escapes + 1)
+    actions.append(CommandEscape(state.plan_id, reason))
+    return _go(state, Phase.ESCAPE, now_s, reason, actions)
+
+
+def _plan(state: SupervisorState, now_s: float, reason: str, actions: list[Action],
+          cfg: SupervisorConfig | None = None) -> SupervisorState:
+    """A plan request — or first ESCAPE when the aircraft is inside the sensed clearance."""
+    if cfg is not None and cfg.escape and state.inside:
+        return _escape(state, now_s, f"{reason}; inside the sensed clearance: escape first",
+                       actions)
     state = replace(state, plan_id=state.plan_id + 1)
     actions.append(RequestPlan(state.plan_id, reason))
     return _go(state, Phase.THREAT, now_s, reason, actions)
@@ -320,17 +398,24 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
     elif isinstance(event, NoProgress):
         if not state.gave_up:
             state = replace(state, gave_up=True)
-            if phase is Phase.FALLBACK:
+            if phase in (Phase.FALLBACK, Phase.ESCAPE, Phase.ESCAPE_LEG):
+                # (escaping: the held fallback follows once the aircraft is out)
                 state = replace(state, reason=f"no progress: {event.reason}; held")
             else:
                 state = _fallback(state, cfg, now, f"no progress: {event.reason}; held",
                                   actions)
+    elif isinstance(event, InsideClearance):
+        state = _on_inside(state, event, cfg, actions)
+    elif isinstance(event, EscapePlanned | EscapeFlown) or (
+            phase in (Phase.ESCAPE, Phase.ESCAPE_LEG) and
+            isinstance(event, UploadFinished | Tick)):
+        state = _on_escape(state, event, cfg, actions)
     elif state.gave_up:
         pass  # the fallback holds: nothing replans or resumes it
     elif isinstance(event, ThreatDetected):
         state = replace(state, threat=True)
         if phase is Phase.NOMINAL or phase is Phase.RESUME:
-            state = _plan(state, now, f"threat: {event.reason}", actions)
+            state = _plan(state, now, f"threat: {event.reason}", actions, cfg)
     elif isinstance(event, ThreatCleared):
         state = replace(state, threat=False)
         if phase in PLANNING_PHASES:
@@ -364,7 +449,13 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
                             f"waypoints to upload", actions)
     elif isinstance(event, UploadFinished):
         if phase is Phase.UPLOAD:
-            if event.outcome is UploadOutcome.ACCEPTED:
+            if event.outcome is UploadOutcome.ACCEPTED and cfg.escape and state.inside:
+                # the revision is on the autopilot, but the aircraft is inside the sensed
+                # clearance: out first (the escape's upload resumes AUTO after a fallback)
+                state = replace(state, fallbacks_in_row=0)
+                state = _escape(state, now, "revised mission verified, but inside the "
+                                "sensed clearance: escape first", actions)
+            elif event.outcome is UploadOutcome.ACCEPTED:
                 state = replace(state, fallbacks_in_row=0)
                 if state.fell_back:  # the autopilot is loitering/climbing/RTL: back to AUTO
                     actions.append(ResumeMission())
@@ -382,9 +473,9 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
                 state = _go(state, Phase.NOMINAL, now, "resume not confirmed in time; "
                             "revised mission stays verified", actions)
             elif phase is Phase.FALLBACK:
-                if state.threat:
+                if state.threat or (cfg.escape and state.inside):
                     state = _plan(state, now, "fallback hold over, threat remains: replan",
-                                  actions)
+                                  actions, cfg)
                 else:
                     actions.append(ResumeMission())
                     state = _go(state, Phase.RESUME, now, "fallback hold over, threat "
@@ -393,6 +484,80 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
                 state = _fallback(state, cfg, now, f"{phase.value} timed out after "
                                   f"{limit:g} s", actions)
     return _gate(state, actions)
+
+
+ESCAPE_ON_ENTRY = (Phase.NOMINAL, Phase.RESUME, Phase.FALLBACK, *PLANNING_PHASES)
+
+
+def _on_inside(state: SupervisorState, event: InsideClearance, cfg: SupervisorConfig,
+               actions: list[Action]) -> SupervisorState:
+    """Entering the clearance flying the mission, a fallback or while planning: escape now
+    (not during an upload — its outcome decides — nor a held fallback). Leaving it while
+    the escape leg is flown (or written): the normal sequence resumes."""
+    now = event.now_s
+    state = replace(state, inside=event.inside)
+    if not cfg.escape:
+        return state
+    if event.inside:
+        if state.phase in ESCAPE_ON_ENTRY and not state.gave_up:
+            state = _escape(state, now, f"inside the sensed clearance: {event.reason}",
+                            actions)
+        return state
+    if state.phase is Phase.ESCAPE_LEG:
+        return _after_escape(state, now, f"out of the sensed clearance: {event.reason}",
+                             actions, cfg)
+    return state
+
+
+def _after_escape(state: SupervisorState, now: float, reason: str, actions: list[Action],
+                  cfg: SupervisorConfig) -> SupervisorState:
+    """From outside: the held fallback after NoProgress, else a plan (the threat monitor
+    re-judges the legs ahead; a plan is asked for in any case: the route from here was
+    not planned)."""
+    if state.gave_up:
+        return _fallback(state, cfg, now, f"{reason}; no progress: held", actions,
+                         escape=False)
+    return _plan(state, now, f"{reason}: replan from outside", actions, cfg)
+
+
+def _on_escape(state: SupervisorState, event: Event, cfg: SupervisorConfig,
+               actions: list[Action]) -> SupervisorState:
+    now = event.now_s
+    phase = state.phase
+    if isinstance(event, EscapePlanned):
+        if phase is not Phase.ESCAPE or event.plan_id != state.plan_id:
+            return state
+        if event.decision is None or not event.decision.waypoints:
+            return _fallback(state, cfg, now, f"escape: {event.reason}", actions,
+                             escape=False)
+        actions.append(UploadRevision(event.decision))
+        return replace(state, reason=f"escape leg: {len(event.decision.waypoints)} "
+                       f"waypoints to upload ({event.reason})")
+    if isinstance(event, UploadFinished):
+        if phase is not Phase.ESCAPE:
+            return state
+        if event.outcome is not UploadOutcome.ACCEPTED:
+            return _fallback(state, cfg, now, f"escape upload {event.outcome.value}: "
+                             f"{event.reason}", actions, escape=False)
+        if state.fell_back:  # the autopilot loiters/RTLs: back to AUTO, onto the leg
+            actions.append(ResumeMission())
+        if not state.inside:  # out already (it was leaving anyway)
+            return _after_escape(state, now, "escape leg verified, already out of the "
+                                 "sensed clearance", actions, cfg)
+        return _go(state, Phase.ESCAPE_LEG, now, "escape leg verified: flying it", actions)
+    if isinstance(event, EscapeFlown):
+        if phase is not Phase.ESCAPE_LEG:
+            return state
+        if state.inside:
+            return _fallback(state, cfg, now, "escape leg flown, still inside the sensed "
+                             "clearance", actions, escape=False)
+        return _after_escape(state, now, "escape leg flown", actions, cfg)
+    if isinstance(event, Tick):
+        limit = cfg.timeout_s(phase)
+        if limit is not None and now - state.entered_s > limit:
+            return _fallback(state, cfg, now, f"{phase.value} timed out after {limit:g} s",
+                             actions, escape=False)
+    return state
 
 
 def _gate(state: SupervisorState, actions: list[Action]) -> tuple[SupervisorState, list[Action]]:
@@ -413,7 +578,8 @@ def _gate(state: SupervisorState, actions: list[Action]) -> tuple[SupervisorStat
 
 def _still_wanted(state: SupervisorState, action: Action) -> bool:
     if isinstance(action, UploadRevision):
-        return state.phase is Phase.UPLOAD and action.decision.plan_id == state.plan_id
+        return state.phase in (Phase.UPLOAD, Phase.ESCAPE) and \
+            action.decision.plan_id == state.plan_id
     if isinstance(action, CommandFallback):
         return state.phase is Phase.FALLBACK
-    return state.phase is Phase.RESUME
+    return state.phase in (Phase.RESUME, Phase.ESCAPE_LEG)

@@ -53,8 +53,15 @@ from planning.ddrrt.routing import RoutesRouter
 from planning.protocols import Clock, PlanStatus, StopCondition, never_stop
 from sta_maps.model import StaMap
 
-PLANNERS = ("ddrrt", "rrt", "goal_biased_rrt", "ompl_rrt", "ompl_rrtconnect",
-            "ompl_rrtstar", "ompl_syclop")
+PLANNERS = ("ddrrt", "rrt", "goal_biased_rrt", "ompl_rrt", "ompl_rrt_tuned",
+            "ompl_rrtconnect", "ompl_rrtstar", "ompl_syclop")
+# `ompl_rrt_tuned` (session 4): OMPL RRT with its range chosen per world on held-out seeds
+# (`tune_ompl_range`), because OMPL's default range (20 % of the space's extent, kilometres
+# here) makes most extensions in a canyon collide: its failing runs keep a handful of nodes,
+# and "fewer nodes than a planner that fails" says nothing. Candidates: OMPL's default and
+# 4R, 8R, 16R, 32R (shorter ones are mostly turning on a Dubins motion).
+TUNE_RANGE_FACTORS_R = (4.0, 8.0, 16.0, 32.0)
+TUNE_SEEDS = tuple(range(1000, 1005))  # held out: the bench's seeds start at 0
 
 
 @dataclass(frozen=True)
@@ -128,9 +135,18 @@ class Case:
         edge = np.minimum.reduce([xy[:, 0] - xmin, xmax - xy[:, 0], xy[:, 1] - ymin,
                                   ymax - xy[:, 1]])
         best = float(edge.min())
-        for z in np.unique(np.round(alts, 3)):
-            sel = np.round(alts, 3) == z
-            obst = self.truth_obstacles(float(z))
+        # samples grouped by what is there at their altitude (the layer, and which unmapped
+        # obstacles span it), not by altitude: a climb has a different altitude every sample
+        z = np.round(alts, 3)
+        layer = np.array([-1 if (k := self.sta_map.layer_of_altitude(float(v))) is None
+                          else k for v in np.unique(z)])
+        layer_of = dict(zip(np.unique(z).tolist(), layer.tolist(), strict=True))
+        keys = np.array([layer_of[v] for v in z.tolist()], dtype=np.int64)
+        for u in self.unmapped:
+            keys = keys * 2 + ((u.z_lo_m <= z) & (z <= u.z_hi_m))
+        for key in np.unique(keys):
+            sel = keys == key
+            obst = self.truth_obstacles(float(z[np.flatnonzero(sel)[0]]))
             if shapely.is_empty(obst):
                 continue
             pts = shapely.points(xy[sel])
@@ -174,9 +190,7 @@ def academic_case(kind: str = "waypoint", radius_m: float = 50.0) -> Case:
     elif kind == "portal":
         # a box across the whole portal the route crosses third: that transition is blocked
         a, b = route[1], route[2]
-        pc = m.portal_cells
-        i = int(np.flatnonzero((pc[:, 0] == min(a, b)) & (pc[:, 1] == max(a, b)))[0])
-        x, ylo, yhi = m.portal_seg[i]
+        x, ylo, yhi = RoutesRouter(m).portal_segment(a, b)
         fp = shapely.box(x - 250, ylo - 200, x + 250, yhi + 200)
         desc = f"academic world, unmapped box across the portal {a}→{b}"
     else:
@@ -377,9 +391,16 @@ def easy_case(radius_m: float = 50.0) -> Case:
 # ---------------------------------------------------------------------- running planners
 def run_planner(case: Case, planner: str, seed: int, clock: Clock,
                 stop: StopCondition = never_stop, *, goal_bias: float = 0.5,
-                ddrrt_overrides: dict[str, Any] | None = None
+                ddrrt_overrides: dict[str, Any] | None = None,
+                ompl_range_m: float | None = None, ompl_3d: bool | None = None
                 ) -> tuple[PlannerRun, PlanResult | None]:
-    """Run one planner on a fresh world of `case`; (record, the DDRRT's full result)."""
+    """Run one planner on a fresh world of `case`; (record, the DDRRT's full result).
+
+    `ompl_range_m`: the geometric OMPL planners' range (m; None: OMPL's default, 20 % of
+    the space's extent). `ompl_3d`: plan them in Dubins × altitude between the map's lowest
+    and highest layer bounds, the goal at every layer's middle altitude and the start's
+    (None: when the map has more than one layer, so on the layer-change worlds the
+    baselines may climb over the wall as the DDRRT does; False: in the start's layer)."""
     from planning.baselines.ompl_adapter import OMPL_PLANNERS, OmplParams, OmplPlanner
     from planning.baselines.rrt import GoalBiasedRRT, RrtParams
 
@@ -413,9 +434,20 @@ def run_planner(case: Case, planner: str, seed: int, clock: Clock,
                        time_indexed=False)
         run = GoalBiasedRRT(world, dom, rp, seed=seed).solve(problem, stop)
         return replace(run, wall_s=clock() - t0), None
+    if planner == "ompl_rrt_tuned":
+        planner = "ompl_rrt"
     if planner in OMPL_PLANNERS:
+        layers = case.sta_map.layers
+        three_d = (len(layers) > 1 and bool(case.turn_radius_m)) if ompl_3d is None \
+            else ompl_3d
+        alts = tuple(sorted({case.start.alt_amsl_m,
+                             *(0.5 * (lay.z_lo_m + lay.z_hi_m) for lay in layers)}))
         op = OmplParams(total_samples=case.total_samples, turn_radius_m=case.turn_radius_m,
-                        airspeed_mps=case.airspeed_mps, goal_tol_m=case.goal_tol_m)
+                        airspeed_mps=case.airspeed_mps, goal_tol_m=case.goal_tol_m,
+                        range_m=ompl_range_m,
+                        alt_bounds_m=(min(lay.z_lo_m for lay in layers),
+                                      max(lay.z_hi_m for lay in layers)) if three_d else None,
+                        goal_alts_m=alts if three_d else ())
         run = OmplPlanner(planner, world, dom, op, seed=seed).solve(problem, stop)
         return replace(run, wall_s=clock() - t0), None
     raise ValueError(f"unknown planner {planner!r}; one of {PLANNERS}")
@@ -473,10 +505,55 @@ def summarise(world: str, planner: str, runs: Sequence[tuple[PlannerRun, RunChec
     return rec
 
 
+def tune_ompl_range(case: Case, clock: Clock, *, seeds: Sequence[int] = TUNE_SEEDS,
+                    deadline_s: float = 10.0
+                    ) -> tuple[tuple[float | None, bool | None], list[dict[str, Any]]]:
+    """OMPL RRT's best configuration for `case`: its range — OMPL's default (None) or
+    `TUNE_RANGE_FACTORS_R` × R (R the turn radius, else 250 m) — and, on a map of more than
+    one layer, its space (planar in the start's layer, or Dubins × altitude); the one with
+    the highest success over `seeds` (held out from the bench's), then the fewest checks
+    (median). Returns ((range_m, ompl_3d), one summary per candidate: range_m, space,
+    success_rate, nodes_p50, checks_p50). ompl_3d None: the map has one layer."""
+    from planning.protocols import Deadline
+
+    r = case.turn_radius_m or 250.0
+    spaces: tuple[bool | None, ...] = ((False, True) if len(case.sta_map.layers) > 1
+                                       and case.turn_radius_m else (None,))
+    table = []
+    best: tuple[float, float] | None = None
+    chosen: tuple[float | None, bool | None] = (None, spaces[-1])
+    for three_d in spaces:
+        for rng in (None, *(f * r for f in TUNE_RANGE_FACTORS_R)):
+            runs = []
+            for s in seeds:
+                run, _ = run_planner(case, "ompl_rrt", s, clock, Deadline(clock, deadline_s),
+                                     ompl_range_m=rng, ompl_3d=three_d)
+                runs.append((run, judge(case, run)))
+            succ = float(np.mean([c.success for _, c in runs]))
+            checks = _pct([run.checks for run, _ in runs], 50)
+            table.append({"range_m": rng, "space": _space_name(case, three_d),
+                          "success_rate": succ, "checks_p50": checks,
+                          "nodes_p50": _pct([run.nodes for run, _ in runs], 50)})
+            key = (-succ, checks)
+            if best is None or key < best:
+                best, chosen = key, (rng, three_d)
+    return chosen, table
+
+
+def _space_name(case: Case, ompl_3d: bool | None) -> str:
+    """The geometric OMPL planners' state space on `case` (see `run_planner`)."""
+    if ompl_3d is None:
+        ompl_3d = len(case.sta_map.layers) > 1 and bool(case.turn_radius_m)
+    return "dubins_x_altitude" if ompl_3d else ("dubins" if case.turn_radius_m else "r2")
+
+
 def bench_planners(cases: Sequence[Case], planners: Sequence[str], runs: int, clock: Clock,
                    *, seed: int = 0, deadline_s: float = 10.0,
-                   progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
-    """Every planner on every case, `runs` seeds each, side by side (one record each)."""
+                   progress: Callable[[str], None] | None = None,
+                   tune_seeds: Sequence[int] = TUNE_SEEDS) -> list[dict[str, Any]]:
+    """Every planner on every case, `runs` seeds each, side by side (one record each).
+    `ompl_rrt_tuned` first picks its range on `tune_seeds` (`tune_ompl_range`); its record
+    holds the range (`range_m`, null = OMPL's default) and the candidates' summaries."""
     from planning.protocols import Deadline
 
     out = []
@@ -485,8 +562,15 @@ def bench_planners(cases: Sequence[Case], planners: Sequence[str], runs: int, cl
             results = []
             decisions = []
             unshortened = []
+            rng: float | None = None
+            three_d: bool | None = None
+            tuning: list[dict[str, Any]] = []
+            if name == "ompl_rrt_tuned":
+                (rng, three_d), tuning = tune_ompl_range(case, clock, seeds=tune_seeds,
+                                                         deadline_s=deadline_s)
             for k in range(runs):
-                run, res = run_planner(case, name, seed + k, clock, Deadline(clock, deadline_s))
+                run, res = run_planner(case, name, seed + k, clock, Deadline(clock, deadline_s),
+                                       ompl_range_m=rng, ompl_3d=three_d)
                 check = judge(case, run)
                 results.append((run, check))
                 if res is not None and res.decision_s is not None:
@@ -496,6 +580,11 @@ def bench_planners(cases: Sequence[Case], planners: Sequence[str], runs: int, cl
                                        if res.length_unshortened_m is not None else run.length_m)
             rec = summarise(case.name, name, results, decisions)
             rec["straight_m"] = math.dist((case.start.x_m, case.start.y_m), case.goal_xy)
+            if name.startswith("ompl_") and name != "ompl_syclop":
+                rec["space"] = _space_name(case, three_d)
+            if name == "ompl_rrt_tuned":
+                rec["range_m"] = rng
+                rec["range_tuning"] = tuning
             if unshortened:
                 # the DDRRT's branch before path shortening (successful runs)
                 rec["length_unshortened_p50"] = _pct(unshortened, 50)
@@ -695,9 +784,11 @@ def side_switches(xy: np.ndarray, order: np.ndarray | None, start: Sequence[floa
 
 
 def fig36(out: Path, seed: int, runs: int, clock: Clock,
-          planners: Sequence[str] = PLANNERS) -> dict[str, Any]:
+          planners: Sequence[str] = tuple(n for n in PLANNERS if n != "ompl_rrt_tuned")
+          ) -> dict[str, Any]:
     """Figure 36: side switching around the unmapped obstacle, every planner (academic
-    waypoint world): switches per node near the obstacle, medians over `runs` seeds."""
+    waypoint world; OMPL RRT at its default range): switches per node near the obstacle,
+    medians over `runs` seeds."""
     plt = _figure()
     case = academic_case("waypoint")
     centre = np.asarray(shapely.centroid(case.unmapped[0].footprint).coords[0])

@@ -63,6 +63,13 @@ class OmplParams:
     goal_tol_m: float = 60.0
     chord_tol_m: float = 1.0
     range_m: float | None = None  # None: OMPL's default (a fraction of the extent)
+    # Session 4: 3-D geometric planning (Dubins × altitude) on a multi-layer world, so the
+    # geometric baselines may climb over what blocks a layer as the DDRRT's layer change
+    # does: altitude bounds (m AMSL), the goal's altitudes (the goal is a point in plan; one
+    # goal state per altitude and heading), the steepest climb or descent (rad).
+    alt_bounds_m: tuple[float, float] | None = None
+    goal_alts_m: tuple[float, ...] = ()
+    max_flight_path_angle_rad: float = math.radians(8.0)
     syclop_cells: int | None = None  # grid cells per side; None: cells of ~syclop_cell_m
     syclop_cell_m: float = 1000.0  # side of a grid cell when syclop_cells is None
     syclop_step_s: float = 2.0  # propagation step (the DDRRT's simulation step Δt)
@@ -143,30 +150,85 @@ class OmplPlanner:
         q = LayerQueries(self.checker, problem.layer, s0.alt_amsl_m, p.time_indexed)
         xmin, ymin, xmax, ymax = self.domain
         dubins_mode = bool(p.turn_radius_m)
+        three_d = p.alt_bounds_m is not None
+        if three_d and not dubins_mode:
+            raise ValueError("3-D OMPL planning (alt_bounds_m) needs a turn radius")
         if dubins_mode:
-            space = ob.DubinsStateSpace(float(p.turn_radius_m))
-            bounds = ob.RealVectorBounds(2)
+            plan_space = ob.DubinsStateSpace(float(p.turn_radius_m))
         else:
-            space = ob.RealVectorStateSpace(2)
-            bounds = ob.RealVectorBounds(2)
+            plan_space = ob.RealVectorStateSpace(2)
+        bounds = ob.RealVectorBounds(2)
         bounds.setLow(0, xmin)
         bounds.setHigh(0, xmax)
         bounds.setLow(1, ymin)
         bounds.setHigh(1, ymax)
-        space.setBounds(bounds)
+        plan_space.setBounds(bounds)
+        if three_d:
+            assert p.alt_bounds_m is not None
+            z_space = ob.RealVectorStateSpace(1)
+            z_bounds = ob.RealVectorBounds(1)
+            z_bounds.setLow(0, float(p.alt_bounds_m[0]))
+            z_bounds.setHigh(0, float(p.alt_bounds_m[1]))
+            z_space.setBounds(z_bounds)
+            space = ob.CompoundStateSpace()
+            space.addSubspace(plan_space, 1.0)  # distance: Dubins length + |Δz|, metres
+            space.addSubspace(z_space, 1.0)
+        else:
+            space = plan_space
         si = ob.SpaceInformation(space)
 
         def xyh(st: object) -> tuple[float, float, float]:
+            if three_d:
+                st = st[0]  # type: ignore[index]
             if dubins_mode:
                 return (st.getX(), st.getY(), st.getYaw())  # type: ignore[attr-defined]
             return (st[0], st[1], 0.0)  # type: ignore[index]
 
-        si.setStateValidityChecker(lambda st: q.point(*xyh(st)[:2]))
+        def z_of(st: object) -> float:
+            return float(st[1][0]) if three_d else float(s0.alt_amsl_m)  # type: ignore[index]
+
+        def set_state(st: object, x: float, y: float, h: float, z: float) -> None:
+            if three_d:
+                st[1][0] = z  # type: ignore[index]
+                st = st[0]  # type: ignore[index]
+            if dubins_mode:
+                st.setX(x)  # type: ignore[attr-defined]
+                st.setY(y)  # type: ignore[attr-defined]
+                st.setYaw(h)  # type: ignore[attr-defined]
+            else:
+                st[0], st[1] = x, y  # type: ignore[index]
+
         planner_self = self
+        if three_d:
+            tan_g = math.tan(p.max_flight_path_angle_rad)
+
+            def state_valid(st: object) -> bool:
+                q.count("point")
+                x, y, _h = xyh(st)
+                return bool(self.checker.points_free(np.array([[x, y, z_of(st)]]))[0])
+
+            def motion_valid(s1: object, s2: object) -> bool:
+                xy = planner_self._motion_xy(xyh(s1), xyh(s2))
+                q.count("motion")
+                s_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+                z1, z2 = z_of(s1), z_of(s2)
+                if abs(z2 - z1) > tan_g * float(s_m[-1]) + 1e-9:
+                    return False  # steeper than the climb/descent cone
+                z = z1 + (z2 - z1) * s_m / max(float(s_m[-1]), 1e-9)
+                xyz = np.column_stack([xy, z])
+                return bool(self.checker.segments_free(xyz[:-1], xyz[1:]).all())
+        else:
+            def state_valid(st: object) -> bool:
+                return q.point(*xyh(st)[:2])
+
+            def motion_valid(s1: object, s2: object) -> bool:
+                return q.motion(planner_self._motion_xy(xyh(s1), xyh(s2)))
+
+        si.setStateValidityChecker(state_valid)
 
         class _Motion(ob.MotionValidator):  # type: ignore[misc, name-defined]
             def checkMotion(self, s1: object, s2: object, *rest: object) -> bool:  # noqa: N802
-                return q.motion(planner_self._motion_xy(xyh(s1), xyh(s2)))
+                return motion_valid(s1, s2)
 
         mv = _Motion(si)
         si.setMotionValidator(mv)
@@ -174,25 +236,17 @@ class OmplPlanner:
         ou.RNG.setSeed(self.seed + 1)
         pdef = ob.ProblemDefinition(si)
         start = si.allocState()
-        if dubins_mode:
-            start.setX(s0.x_m)
-            start.setY(s0.y_m)
-            start.setYaw(s0.heading_rad)
-        else:
-            start[0], start[1] = s0.x_m, s0.y_m
+        set_state(start, s0.x_m, s0.y_m, s0.heading_rad, s0.alt_amsl_m)
         pdef.addStartState(start)
         gx, gy = (float(v) for v in problem.goal_xy)
         goal = ob.GoalStates(si)
         headings = np.linspace(-math.pi, math.pi, 8, endpoint=False) if dubins_mode else [0.0]
-        for h in headings:
-            g = si.allocState()
-            if dubins_mode:
-                g.setX(gx)
-                g.setY(gy)
-                g.setYaw(float(h))
-            else:
-                g[0], g[1] = gx, gy
-            goal.addState(g)
+        goal_alts = tuple(p.goal_alts_m) or (float(s0.alt_amsl_m),)
+        for z in (goal_alts if three_d else (float(s0.alt_amsl_m),)):
+            for h in headings:
+                g = si.allocState()
+                set_state(g, gx, gy, float(h), float(z))
+                goal.addState(g)
         goal.setThreshold(p.goal_tol_m)
         pdef.setGoal(goal)
         cls = {"ompl_rrt": og.RRT, "ompl_rrtconnect": og.RRTConnect,
@@ -206,17 +260,25 @@ class OmplPlanner:
         planner.solve(self._ptc(ob, lambda: q.motion_checks >= budget, stop))
         exact = bool(pdef.hasExactSolution())
         path_xy = None
+        path_alt = None
         length = math.nan
         if exact:
             sol = pdef.getSolutionPath()
-            states = [xyh(sol.getState(i)) for i in range(sol.getStateCount())]
+            states = [(*xyh(sol.getState(i)), z_of(sol.getState(i)))
+                      for i in range(sol.getStateCount())]
             if dubins_mode:
                 from planning import dubins
 
-                pieces = [dubins.shortest(a, b, float(p.turn_radius_m)).sample(5.0)[:, :2]
-                          for a, b in itertools.pairwise(states)]
+                pieces, alts = [], []
+                for a, b in itertools.pairwise(states):
+                    pc = dubins.shortest(a[:3], b[:3], float(p.turn_radius_m)).sample(5.0)[:, :2]
+                    s_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pc, axis=0).T))])
+                    pieces.append(pc)
+                    alts.append(a[3] + (b[3] - a[3]) * s_m / max(float(s_m[-1]), 1e-9))
                 path_xy = np.concatenate([pieces[0]] + [pc[1:] for pc in pieces[1:]]) \
                     if pieces else np.array([states[0][:2]])
+                path_alt = np.concatenate([alts[0]] + [al[1:] for al in alts[1:]]) \
+                    if alts else np.array([states[0][3]])
             else:
                 path_xy = resample_polyline(np.array([st[:2] for st in states]), 5.0)
             length = float(np.linalg.norm(np.diff(path_xy, axis=0), axis=1).sum())
@@ -228,7 +290,8 @@ class OmplPlanner:
         return PlannerRun(
             planner=self.name, status=PlanStatus.EXACT if exact else PlanStatus.APPROXIMATE,
             path_xy=path_xy, length_m=length, samples=int(q.motion_checks), nodes=nv,
-            checks=q.checks, forest_xy=fxy, forest_parent=_forest_parents(data, nv))
+            checks=q.checks, forest_xy=fxy, forest_parent=_forest_parents(data, nv),
+            path_alt_m=path_alt if three_d else None)
 
     # ------------------------------------------------------------------ Syclop
     def _solve_syclop(self, problem: PlanProblem, stop: StopCondition) -> PlannerRun:

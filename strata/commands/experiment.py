@@ -131,8 +131,8 @@ def _bench(args: argparse.Namespace) -> int:
         if dem is not None:
             cases.append(ex.canyon_case(dem))
         cases.append(ex.wall_case())
-        planners = ["ddrrt", "rrt", "goal_biased_rrt", "ompl_rrt", "ompl_rrtconnect",
-                    "ompl_syclop"]
+        planners = ["ddrrt", "rrt", "goal_biased_rrt", "ompl_rrt", "ompl_rrt_tuned",
+                    "ompl_rrtconnect", "ompl_syclop"]
         runs = args.runs or 3
         deadline = 2.0
     else:
@@ -145,7 +145,8 @@ def _bench(args: argparse.Namespace) -> int:
         deadline = 10.0
     log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     records = ex.bench_planners(cases, planners, runs, clock, seed=args.seed,
-                                deadline_s=deadline, progress=log)
+                                deadline_s=deadline, progress=log,
+                                tune_seeds=ex.TUNE_SEEDS[:2] if args.quick else ex.TUNE_SEEDS)
     if args.json:
         print(json.dumps(_no_nan(records), indent=1, allow_nan=False))
         return 0
@@ -168,7 +169,7 @@ def ratio_lines(records: list[dict[str, Any]]) -> list[str]:
         if d is None:
             continue
         parts = []
-        for anchor in ("ompl_rrt", "ompl_syclop", "rrt", "goal_biased_rrt"):
+        for anchor in ("ompl_rrt", "ompl_rrt_tuned", "ompl_syclop", "rrt", "goal_biased_rrt"):
             a = by.get((world, anchor))
             if a is None:
                 continue

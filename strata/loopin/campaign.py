@@ -34,7 +34,8 @@ from strata.loopin.runner import toml_text, write_json_atomic, write_text_atomic
 BASELINES = ("ddrrt", "goal_biased_rrt", "rrt")
 CSV_COLUMNS = ("case", "seed", "outcome", "passed", "reached_goal", "collisions",
                "min_clearance_m", "min_terrain_clearance_m", "reroutes", "layer_changes",
-               "fallbacks", "threats", "latency_median_s", "latency_max_s", "route_length_m",
+               "fallbacks", "fallback_episodes", "threats", "latency_median_s",
+               "latency_max_s", "route_length_m",
                "wall_s", "n_obstacles", "intruder", "wind_mps", "blocked", "safe_path_known",
                "verdict", "detail")
 
@@ -180,7 +181,8 @@ def run_case(case: CampaignCase, out_dir: str, map_path: str,
                "collisions": res.collisions, "min_clearance_m": res.min_clearance_m,
                "min_terrain_clearance_m": res.min_terrain_clearance_m,
                "reroutes": res.reroutes, "layer_changes": res.layer_changes,
-               "fallbacks": res.fallbacks, "threats": res.threats,
+               "fallbacks": res.fallbacks, "fallback_episodes": res.fallback_episodes,
+               "threats": res.threats,
                "latency_median_s": res.latency_median_s, "latency_max_s": res.latency_max_s,
                "route_length_m": res.route_length_m, "wall_s": res.wall_s,
                "detail": res.detail[:200]}
@@ -373,6 +375,7 @@ def summarise(rows: list[dict[str, Any]], planners: Sequence[str]) -> dict[str, 
         "reroutes": sum(int(r.get("reroutes") or 0) for r in rows),
         "layer_changes": sum(int(r.get("layer_changes") or 0) for r in rows),
         "fallbacks": sum(int(r.get("fallbacks") or 0) for r in rows),
+        "fallback_episodes": sum(int(r.get("fallback_episodes") or 0) for r in rows),
         "decision_latency_median_s": round(float(np.median(lat)), 4) if lat else None,
         "offline_success_rate": {p: round(sum(1 for r in rows if r.get(
             f"offline_{p}_success") is True) / n, 4) if n else None for p in planners},

@@ -84,6 +84,7 @@ class Result:
     sitl_rc: int | None = None
     daemon_rc: int | None = None
     goal_distance_m: float = math.nan
+    fallback_episodes: int = 0  # `fallbacks` counts entries; a held fallback is one episode
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -493,6 +494,14 @@ def decision_stats(records: list[dict[str, Any]]) -> dict[str, Any]:
                    r.get("result") == "accepted")
     trans = [r for r in records if r.get("kind") == "transition"]
     fallbacks = sum(1 for r in trans if r.get("to") == "fallback")
+    # episodes: a held fallback that replans (and falls back again) is one episode, from its
+    # first fallback until the mission resumes
+    episodes, in_fallback = 0, False
+    for r in trans:
+        if r.get("to") == "fallback" and not in_fallback:
+            episodes, in_fallback = episodes + 1, True
+        elif r.get("to") in ("resume", "nominal"):
+            in_fallback = False
     threats = sum(1 for r in trans if r.get("to") == "threat")
     layer_changes = 0
     latencies: list[float] = []
@@ -513,7 +522,8 @@ def decision_stats(records: list[dict[str, Any]]) -> dict[str, Any]:
                 layer_changes += 1
             in_layer_change = False
     return {"reroutes": reroutes, "layer_changes": layer_changes, "fallbacks": fallbacks,
-            "threats": threats, "latencies": tuple(round(x, 4) for x in latencies)}
+            "fallback_episodes": episodes, "threats": threats,
+            "latencies": tuple(round(x, 4) for x in latencies)}
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -777,6 +787,7 @@ def judge(prep: Prepared, out: Path, *, t0: float, sitl_rc: int | None,
                               route_length_m=prep.mission.length_m),
                        reroutes=dec["reroutes"], layer_changes=dec["layer_changes"],
                        fallbacks=dec["fallbacks"], threats=dec["threats"],
+                       fallback_episodes=dec["fallback_episodes"],
                        decision_latency_s=dec["latencies"])
     summary = json.loads(summary_path.read_text())
     verdict = summary.get("verdict", summary)
@@ -815,6 +826,6 @@ def judge(prep: Prepared, out: Path, *, t0: float, sitl_rc: int | None,
         fallbacks=dec["fallbacks"], threats=dec["threats"],
         decision_latency_s=dec["latencies"], route_length_m=prep.mission.length_m,
         wall_s=wall, out_dir=str(out), detail=detail, sitl_rc=sitl_rc, daemon_rc=daemon_rc,
-        goal_distance_m=goal_d,
+        goal_distance_m=goal_d, fallback_episodes=dec["fallback_episodes"],
         extra={"sim_time_s": summary.get("time_s"), "stop_reason":
                summary.get("run", {}).get("stop_reason")})

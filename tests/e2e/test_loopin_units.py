@@ -83,6 +83,19 @@ def test_decision_stats_counts_and_latency() -> None:
     assert s["reroutes"] == 1 and s["layer_changes"] == 1 and s["fallbacks"] == 1
     assert s["threats"] == 2
     assert s["latencies"] == pytest.approx((0.4, 1.0))
+    assert s["fallback_episodes"] == 1
+
+
+def test_a_held_fallback_that_replans_is_one_episode() -> None:
+    def tr(a: str, b: str) -> dict[str, object]:
+        return {"kind": "transition", "from": a, "to": b, "t_s": 0.0}
+
+    held = [tr("nominal", "threat"), tr("threat", "fallback"), tr("fallback", "threat"),
+            tr("threat", "fallback"), tr("fallback", "threat"), tr("threat", "fallback")]
+    s = decision_stats([*held, tr("fallback", "threat"), tr("threat", "sdr"),
+                        tr("sdr", "upload"), tr("upload", "resume"), tr("resume", "nominal"),
+                        *held])
+    assert s["fallbacks"] == 6 and s["fallback_episodes"] == 2
 
 
 def test_path_point_walks_the_polyline() -> None:

@@ -168,3 +168,84 @@ def test_the_forest_is_a_tree_rooted_at_the_start(kind: str) -> None:
         while parent[k] >= 0 and hops <= run.nodes:
             k, hops = int(parent[k]), hops + 1
         assert k == roots[0]
+
+
+def _counting_3d(world: object) -> tuple[object, list[int]]:
+    """`world` with its 3-D validity queries counted (calls[0])."""
+    calls = [0]
+
+    class Counting:
+        def __getattr__(self, name: str) -> object:
+            attr = getattr(world, name)
+            if name in ("points_free", "segments_free"):
+                def counted(*a: object, **k: object) -> object:
+                    calls[0] += 1
+                    return attr(*a, **k)
+                return counted
+            return attr
+
+    return Counting(), calls
+
+
+def test_on_a_layered_world_the_geometric_baselines_climb_within_the_cone() -> None:
+    """The wall world blocks every route of the lower layer: planar OMPL RRT cannot succeed
+    there; in Dubins × altitude (session 4) it may climb over the wall, at ≤ 8°, and its
+    path is judged in 3-D against the raw obstacles."""
+    case = ex.wall_case()
+    planar, _ = ex.run_planner(case, "ompl_rrt", 0, lambda: 0.0, ompl_3d=False)
+    assert not ex.judge(case, planar).success and planar.path_alt_m is None
+    wins = 0
+    for seed in range(3):
+        run, _ = ex.run_planner(case, "ompl_rrt", seed, lambda: 0.0)
+        check = ex.judge(case, run)
+        assert run.path_xy is None or check.safe  # a returned path never breaks clearance
+        if not check.success:
+            continue
+        wins += 1
+        assert run.path_alt_m is not None and run.path_alt_m.shape == (run.path_xy.shape[0],)
+        assert run.path_alt_m[0] == pytest.approx(case.start.alt_amsl_m)
+        assert run.path_alt_m.max() > 550.0  # over the wall's top
+        ds = np.hypot(*np.diff(run.path_xy, axis=0).T)
+        dz = np.abs(np.diff(run.path_alt_m))
+        assert bool((dz <= math.tan(math.radians(8.0)) * ds + 1e-6).all())
+        assert check.flyable
+    assert wins >= 2
+
+
+def test_the_3d_adapter_counts_one_check_per_query() -> None:
+    case = ex.wall_case()
+    counting, calls = _counting_3d(case.world())
+    layers = case.sta_map.layers
+    op = OmplParams(total_samples=300, turn_radius_m=case.turn_radius_m,
+                    alt_bounds_m=(layers[0].z_lo_m, layers[-1].z_hi_m),
+                    goal_alts_m=(450.0, 750.0))
+    run = OmplPlanner("ompl_rrt", counting, case.sta_map.domain, op,  # type: ignore[arg-type]
+                      seed=0).solve(case.problem())
+    # the start/goal pre-check asks the 2-D layer API (not counted here); a motion steeper
+    # than the cone is refused without asking the world, but still counted once
+    assert 0 < calls[0] <= run.checks
+    assert run.samples <= 300
+
+
+def test_range_tuning_picks_the_most_successful_then_cheapest_range() -> None:
+    case = ex.easy_case()
+    (rng, three_d), table = ex.tune_ompl_range(case, lambda: 0.0, seeds=(1000, 1001))
+    assert three_d is None and {t["space"] for t in table} == {"dubins"}  # one layer
+    assert [t["range_m"] for t in table] == [None] + [
+        f * case.turn_radius_m for f in ex.TUNE_RANGE_FACTORS_R]
+    best = max(t["success_rate"] for t in table)
+    cands = [t for t in table if t["success_rate"] == best]
+    assert rng == min(cands, key=lambda t: t["checks_p50"])["range_m"]
+    # the tuned range is what the bench then runs
+    recs = ex.bench_planners([case], ["ompl_rrt_tuned"], 1, lambda: 0.0, tune_seeds=(1000,))
+    assert recs[0]["planner"] == "ompl_rrt_tuned" and "range_tuning" in recs[0]
+
+
+def test_on_a_layered_world_tuning_also_chooses_the_space() -> None:
+    case = ex.wall_case()
+    (_rng, three_d), table = ex.tune_ompl_range(case, lambda: 0.0, seeds=(1000,))
+    assert {t["space"] for t in table} == {"dubins", "dubins_x_altitude"}
+    assert len(table) == 2 * (1 + len(ex.TUNE_RANGE_FACTORS_R))
+    # only a climb gets over the wall: a planar configuration cannot be the best one
+    assert three_d is True
+    assert max(t["success_rate"] for t in table if t["space"] == "dubins") == 0.0

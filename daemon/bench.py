@@ -34,6 +34,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -404,13 +405,15 @@ def _one_detection(sta_map: Any, mode: str, settle_s: float) -> tuple[str, float
 
 
 def terrain_contacts_planning(repeats: int = 8, terrain_rate_hz: float = 45.0,
-                              memory_s: float = 30.0, seed: int = 0) -> dict[str, Any]:
+                              memory_s: float | None = None, seed: int = 0) -> dict[str, Any]:
     """Planner decision time with the SITL's terrain ray hits on vs off (issue 6 S2 fix 3).
 
     On the 7-cell bench map (layer 550–750 m), the aircraft at (0, 0, 650 m) flying north on
     a route up the corridor; a 20 m mast sensed on the route 1.2 km ahead (120 points) and,
-    with terrain on, `terrain_rate_hz` × `memory_s` terrain hits below the layer floor
-    within 1.5 km (what the daemon remembers). Times `DdrrtPort.plan` (the daemon's
+    with terrain on, `terrain_rate_hz` × `memory_s` (None: the daemon's
+    `obstacle_memory_s`, 300 s) terrain hits below the layer floor within 1.5 km, kept as
+    the daemon keeps them (`PointMemory`: one per 10 m cube, at most 20,000; session 4 —
+    this was 30 s of raw hits before the memory existed). Times `DdrrtPort.plan` (the daemon's
     planner, `planner_for` parameters, 2 s budget) for: the contacts as one box per point
     (before), and as `daemon.obstacles` prisms after dropping the points the map explains
     (now), each with terrain off and on. Medians of `repeats` seeds, milliseconds."""
@@ -418,21 +421,29 @@ def terrain_contacts_planning(repeats: int = 8, terrain_rate_hz: float = 45.0,
 
     from daemon import supervisor as sv
     from daemon.config import AircraftConfig, DaemonConfig
-    from daemon.obstacles import ObstacleField
+    from daemon.obstacles import ObstacleField, PointMemory
     from daemon.planner_adapter import planner_for
 
     sta_map = bench_map(fine=False)
     cfg = DaemonConfig(aircraft=AircraftConfig(airspeed_mps=25.0))
+    if memory_s is None:
+        memory_s = cfg.supervisor.obstacle_memory_s
     rng = np.random.default_rng(seed)
     a = rng.uniform(0.0, 2.0 * math.pi, 120)
     mast = np.column_stack([20.0 * np.cos(a), 1200.0 + 20.0 * np.sin(a),
                             rng.uniform(560.0, 740.0, 120)])
-    n_terrain = int(terrain_rate_hz * memory_s)
-    terrain = np.column_stack([rng.uniform(-1500.0, 1500.0, n_terrain),
-                               rng.uniform(-1000.0, 1500.0, n_terrain),
-                               rng.uniform(420.0, 545.0, n_terrain)])
+    n_hits = int(terrain_rate_hz * memory_s)
+    hits = np.column_stack([rng.uniform(-1500.0, 1500.0, n_hits),
+                            rng.uniform(-1000.0, 1500.0, n_hits),
+                            rng.uniform(420.0, 545.0, n_hits)])
+    memory = PointMemory(memory_s=memory_s)
+    memory.extend(types.SimpleNamespace(x_m=x, y_m=y, alt_amsl_m=z, received_s=0.0)
+                  for x, y, z in hits.tolist())
+    terrain = memory.xyz()
+    n_terrain = len(terrain)
     route = tuple((0.0, float(y), 650.0) for y in (600.0, 2400.0, 4200.0, 6000.0))
-    out: dict[str, Any] = {"repeats": repeats, "terrain_points": n_terrain,
+    out: dict[str, Any] = {"repeats": repeats, "terrain_hits": n_hits,
+                           "terrain_points": n_terrain, "memory_s": memory_s,
                            "mast_points": len(mast)}
     for terrain_on in (False, True):
         pts = np.vstack([mast, terrain]) if terrain_on else mast

@@ -158,9 +158,10 @@ def bench(args: argparse.Namespace) -> int:
         tc = terrain_contacts_planning(args.terrain_repeats)
         out["terrain_contacts_planning"] = tc
         say(f"planning with {tc['mast_points']} mast points and {tc['terrain_points']} terrain "
-            "hits (terrain on) vs the mast alone: " + ", ".join(
+            f"points ({tc['terrain_hits']} hits in {tc['memory_s']:.0f} s, as remembered; "
+            "terrain on) vs the mast alone: " + ", ".join(
                 f"{k.removeprefix('terrain_')} median {v['median_ms']:.0f} ms"
-                for k, v in tc.items() if k.startswith("terrain_") and k != "terrain_points"))
+                for k, v in tc.items() if k.startswith("terrain_") and isinstance(v, dict)))
     if args.json:
         print(json.dumps(out))
     return 0

@@ -751,8 +751,15 @@ class Daemon:
                        self.clearance_depth_m) else None,
                    waypoints=None if leg is None else leg.waypoints,
                    cost_s=round(time.perf_counter() - t0, 4))
+        # in place: the leg replaces the current item and the next ones (as many as it has
+        # waypoints, never the mission's last), so the write is partial and short — an
+        # insertion rewrote the whole tail (13 transfers, 10.7 s of flight in GC 98 while
+        # the old mission flew on); a plan follows the escape in any case
+        route = self._route_local() or []
+        rejoin = min(len(leg.waypoints), len(route) - 1) if leg is not None and \
+            len(route) >= 2 else 0
         d = None if leg is None else sv.PlannerDecision(
-            a.plan_id, sv.DecisionKind.ESCAPE, leg.waypoints, rejoin_index=0,
+            a.plan_id, sv.DecisionKind.ESCAPE, leg.waypoints, rejoin_index=rejoin,
             replace_current=True, reason=res.reason)
         self._events.put(sv.EscapePlanned(now, a.plan_id, d, res.reason))
 

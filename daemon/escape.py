@@ -52,12 +52,15 @@ from scipy.spatial import cKDTree
 
 SAMPLE_M = 10.0  # spacing of the path samples checked, m
 MAX_LEG_M = 1500.0  # the longest straight leg tried, m
-MIN_LEG_M = 150.0  # the shortest straight leg commanded (the autopilot settles on it), m
-EXIT_MARGIN_M = 50.0  # the leg ends this far outside the clearance, m
+MIN_LEG_M = 300.0  # the shortest straight leg commanded (the autopilot settles on it), m
+# the leg ends this far outside the clearance: the daemon replans once the aircraft is out
+# (20 m, `app.ESCAPE_EXIT_M`), and the plan and its upload (up to ~10 s of flight in the
+# campaign runs) happen while the aircraft still flies away, not back along the old route
+EXIT_MARGIN_M = 250.0
 DEEPER_TOL_M = 2.0  # the straight leg may not come closer to the points than this, m
 NEAR_FACTOR = 2.0  # points within this × the clearance (horizontally) set the direction
 HEADING_OFFSETS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0, 90.0, -90.0)
-ARC_WAYPOINT_RAD = math.radians(60.0)  # a waypoint every 60° of turn: the side is fixed
+ARC_WAYPOINT_RAD = math.radians(90.0)  # a waypoint every 90° of turn: the side is fixed
 
 
 class TurnSide(enum.Enum):

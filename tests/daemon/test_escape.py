@@ -10,6 +10,7 @@ import pytest
 
 from daemon import supervisor as sv
 from daemon.escape import (
+    EXIT_MARGIN_M,
     MIN_LEG_M,
     TurnSide,
     clearance_depth_m,
@@ -109,12 +110,12 @@ def test_leg_length_reaches_the_exit_margin(face) -> None:
     assert res.leg is not None
     assert res.leg.turn_rad == 0.0 and len(res.leg.waypoints) == 1
     depth0 = -clearance_depth_m(np.array([pos[:2]]), 2000.0, face.prisms, MARGIN_M)[0]
-    assert res.leg.leg_m == pytest.approx(max(depth0 + 50.0, MIN_LEG_M), abs=10.0)
+    assert res.leg.leg_m == pytest.approx(max(depth0 + EXIT_MARGIN_M, MIN_LEG_M), abs=10.0)
     res = plan_escape(pos, -math.pi / 2, points=face.points, prisms=face.prisms,
                       margin_m=MARGIN_M, clearance_m=100.0, turn_radius_m=R_M,
-                      exit_margin_m=200.0)
+                      exit_margin_m=400.0)
     assert res.leg is not None
-    assert res.leg.leg_m == pytest.approx(depth0 + 200.0, abs=10.0)
+    assert res.leg.leg_m == pytest.approx(depth0 + 400.0, abs=10.0)
 
 
 class _Wall:
@@ -280,3 +281,25 @@ def test_an_escape_upload_held_for_telemetry_is_still_wanted() -> None:
     assert not any(isinstance(a, sv.UploadRevision) for a in actions)
     state, actions = run([sv.Health(0.8, True)], state)
     assert [type(a) for a in actions] == [sv.UploadRevision]
+
+
+def test_an_escape_written_in_place_keeps_the_count_and_the_goal() -> None:
+    from daemon.app import Geo, build_revision
+    from daemon.mission_items import MissionItem, make_mission
+    from sta_maps.terrain import Frame
+
+    geo = Geo(Frame.at(47.0, 8.0))
+    items = [MissionItem.waypoint(0, 47.0, 8.0, 0.0)]
+    for i in range(1, 8):
+        lat, lon = geo.to_wgs84(0.0, 500.0 * i)
+        items.append(MissionItem.waypoint(0, lat, lon, 100.0))
+    m = make_mission(items)
+    wps = ((100.0, 900.0, 600.0), (300.0, 800.0, 600.0))
+    # the daemon's rejoin for an escape: as many route items as it has waypoints
+    d = sv.PlannerDecision(1, sv.DecisionKind.ESCAPE, wps, rejoin_index=len(wps),
+                           replace_current=True)
+    new, first = build_revision(m, 2, d, geo, home_alt_m=500.0)
+    assert len(new) == len(m) and first == 2
+    assert new[:2] == m[:2] and new[4:] == m[4:]  # only the two items written
+    x, y = geo.to_local(new[3].lat_deg, new[3].lon_deg)
+    assert (x, y) == pytest.approx((300.0, 800.0), abs=0.05)

@@ -206,6 +206,10 @@ def plan_escape(position: Sequence[float], course_rad: float, *, points: np.ndar
         if math.hypot(x - c.x, y - c.y) < 1.0:
             return EscapeResult(None, "the aircraft is at the sensed obstacle's centre")
         away = math.atan2(y - c.y, x - c.x)
+    # only the prisms the path can reach (turn + leg) matter
+    reach = max_leg_m + 2.0 * turn_radius_m + margin_m + exit_margin_m
+    prisms = [pr for pr in prisms if pr.bounds[0] - reach <= x <= pr.bounds[2] + reach and
+              pr.bounds[1] - reach <= y <= pr.bounds[3] + reach]
     tree = cKDTree(p) if len(p) else None
 
     def dist(xy: np.ndarray) -> np.ndarray:

@@ -23,12 +23,14 @@ This module is the geometry of the escape rule, pure and vectorised:
   from the current course onto an escape heading (either way round), then a straight leg
   long enough to end `exit_margin_m` outside the clearance. Headings are tried around the
   away direction; a candidate is kept only if its straight leg never runs deeper in (the
-  distance to the nearest sensed point never shrinks along it), its turn never comes
-  within `floor_m` of a sensed point (the turn itself may, unavoidably, close in: an
-  aircraft facing the surface must turn first), its end is outside the clearance by the
-  margin, and (with a map world) the whole path is free of the map's obstacles. Of those,
-  the one with the largest minimum distance to the sensed points along its whole path,
-  then the one nearest the away heading, then the shortest.
+  distance to the nearest sensed point never shrinks along it), its turn closes in on the
+  sensed points by at most TURN_CLOSE_M and keeps TURN_KEEP of the current distance (the
+  turn may close in a little — an aircraft flying along the surface must turn first — but
+  the sensed points are a sample of the surface, which can be nearer between them), its
+  end is outside the clearance by the margin, and (with a map world) the whole path is
+  free of the map's obstacles. Of those, the one with the largest minimum distance to the
+  sensed points along its whole path, then the one nearest the away heading, then the
+  shortest.
 
 The leg is flown level at the current altitude (a documented choice): the detection sheet
 senses a band around the aircraft's altitude, so what it knows of is there, and a
@@ -58,6 +60,11 @@ MIN_LEG_M = 300.0  # the shortest straight leg commanded (the autopilot settles 
 # campaign runs) happen while the aircraft still flies away, not back along the old route
 EXIT_MARGIN_M = 250.0
 DEEPER_TOL_M = 2.0  # the straight leg may not come closer to the points than this, m
+# the turn may close in on the sensed points by at most TURN_CLOSE_M, and keep at least
+# TURN_KEEP of the current distance (a SH 59 run's escape turned 171° from 147 m to 25 m of
+# the sensed points of a dome, and the unsensed surface between them was nearer: -6.4 m)
+TURN_CLOSE_M = 40.0
+TURN_KEEP = 0.75
 NEAR_FACTOR = 2.0  # points within this × the clearance (horizontally) set the direction
 HEADING_OFFSETS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0, 90.0, -90.0)
 ARC_WAYPOINT_RAD = math.radians(90.0)  # a waypoint every 90° of turn: the side is fixed
@@ -192,7 +199,7 @@ def plan_escape(position: Sequence[float], course_rad: float, *, points: np.ndar
     world of the map alone (no sensed prisms: the aircraft is inside those) whose
     `segments_free(a, b)` the whole path must pass, from its first free point; None: not
     checked. `floor_m`: the turn's closest allowed approach to a sensed point (default
-    min(r, the current distance) − 1 m)."""
+    max(r, min(d − TURN_CLOSE_M, TURN_KEEP · d)) for the current distance d)."""
     x, y, z = (float(v) for v in position)
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     away = escape_heading_rad(position, p, NEAR_FACTOR * clearance_m, band_m)
@@ -219,7 +226,8 @@ def plan_escape(position: Sequence[float], course_rad: float, *, points: np.ndar
         return tree.query(q)[0]
 
     d_now = float(dist(np.array([[x, y]]))[0])
-    floor = (min(margin_m, d_now) - 1.0) if floor_m is None else floor_m
+    floor = max(margin_m, min(d_now - TURN_CLOSE_M, TURN_KEEP * d_now)) \
+        if floor_m is None else floor_m
     s_leg = np.arange(0.0, max_leg_m + 1e-9, SAMPLE_M)
     best: tuple[tuple[float, float, float], EscapeLeg] | None = None
     why: dict[str, int] = {}

@@ -340,6 +340,9 @@ class SupervisorState:
     fallbacks_in_row: int = 0  # fallbacks since the last accepted revision or NOMINAL
     inside: bool = False  # the aircraft is inside the sensed clearance (`InsideClearance`)
     escapes: int = 0  # escape legs commanded
+    # what the escape being computed replaced, done if no escape heading is clear (as
+    # without the rule): "plan", "fallback", "nominal", "resume" or "hold" (a fallback)
+    escape_else: str = "fallback"
 
 
 def _go(state: SupervisorState, to: Phase, now_s: float, reason: str,
@@ -358,7 +361,7 @@ def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reaso
     (`escape`: not when the escape itself failed)."""
     if escape and cfg.escape and state.inside:
         return _escape(state, now_s, f"{reason}; inside the sensed clearance: escape first",
-                       actions)
+                       actions, "fallback")
     if state.phase in PLANNING_PHASES:
         actions.append(CancelPlan(state.plan_id))
     actions.append(CommandFallback(cfg.fallback, cfg.climb_m))
@@ -367,11 +370,13 @@ def _fallback(state: SupervisorState, cfg: SupervisorConfig, now_s: float, reaso
 
 
 def _escape(state: SupervisorState, now_s: float, reason: str,
-            actions: list[Action]) -> SupervisorState:
-    """Ask for the escape leg (a new plan id: a planner answer still on its way is stale)."""
+            actions: list[Action], otherwise: str) -> SupervisorState:
+    """Ask for the escape leg (a new plan id: a planner answer still on its way is stale);
+    `otherwise`: what is done instead if no escape heading is clear (`escape_else`)."""
     if state.phase in PLANNING_PHASES:
         actions.append(CancelPlan(state.plan_id))
-    state = replace(state, plan_id=state.plan_id + 1, escapes=state.escapes + 1)
+    state = replace(state, plan_id=state.plan_id + 1, escapes=state.escapes + 1,
+                    escape_else=otherwise)
     actions.append(CommandEscape(state.plan_id, reason))
     return _go(state, Phase.ESCAPE, now_s, reason, actions)
 
@@ -381,7 +386,7 @@ def _plan(state: SupervisorState, now_s: float, reason: str, actions: list[Actio
     """A plan request — or first ESCAPE when the aircraft is inside the sensed clearance."""
     if cfg is not None and cfg.escape and state.inside:
         return _escape(state, now_s, f"{reason}; inside the sensed clearance: escape first",
-                       actions)
+                       actions, "plan")
     state = replace(state, plan_id=state.plan_id + 1)
     actions.append(RequestPlan(state.plan_id, reason))
     return _go(state, Phase.THREAT, now_s, reason, actions)
@@ -454,7 +459,7 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
                 # clearance: out first (the escape's upload resumes AUTO after a fallback)
                 state = replace(state, fallbacks_in_row=0)
                 state = _escape(state, now, "revised mission verified, but inside the "
-                                "sensed clearance: escape first", actions)
+                                "sensed clearance: escape first", actions, "resume")
             elif event.outcome is UploadOutcome.ACCEPTED:
                 state = replace(state, fallbacks_in_row=0)
                 if state.fell_back:  # the autopilot is loitering/climbing/RTL: back to AUTO
@@ -500,8 +505,10 @@ def _on_inside(state: SupervisorState, event: InsideClearance, cfg: SupervisorCo
         return state
     if event.inside:
         if state.phase in ESCAPE_ON_ENTRY and not state.gave_up:
+            otherwise = {Phase.NOMINAL: "nominal", Phase.RESUME: "resume",
+                         Phase.FALLBACK: "hold"}.get(state.phase, "plan")
             state = _escape(state, now, f"inside the sensed clearance: {event.reason}",
-                            actions)
+                            actions, otherwise)
         return state
     if state.phase is Phase.ESCAPE_LEG:
         return _after_escape(state, now, f"out of the sensed clearance: {event.reason}",
@@ -520,6 +527,24 @@ def _after_escape(state: SupervisorState, now: float, reason: str, actions: list
     return _plan(state, now, f"{reason}: replan from outside", actions, cfg)
 
 
+def _no_escape(state: SupervisorState, cfg: SupervisorConfig, now: float, reason: str,
+               actions: list[Action]) -> SupervisorState:
+    """No escape heading is clear: what would have been done without the rule."""
+    how = state.escape_else
+    if how == "plan":
+        return _plan(state, now, f"{reason}; plan from here", actions)
+    if how == "nominal":
+        return _go(state, Phase.NOMINAL, now, f"{reason}; the mission flies on", actions)
+    if how == "resume":
+        if state.fell_back:
+            actions.append(ResumeMission())
+        return _go(state, Phase.RESUME, now, f"{reason}; the revised mission flies on",
+                   actions)
+    if how == "hold":
+        return _go(state, Phase.FALLBACK, now, f"{reason}; the fallback holds", actions)
+    return _fallback(state, cfg, now, reason, actions, escape=False)
+
+
 def _on_escape(state: SupervisorState, event: Event, cfg: SupervisorConfig,
                actions: list[Action]) -> SupervisorState:
     now = event.now_s
@@ -528,8 +553,7 @@ def _on_escape(state: SupervisorState, event: Event, cfg: SupervisorConfig,
         if phase is not Phase.ESCAPE or event.plan_id != state.plan_id:
             return state
         if event.decision is None or not event.decision.waypoints:
-            return _fallback(state, cfg, now, f"escape: {event.reason}", actions,
-                             escape=False)
+            return _no_escape(state, cfg, now, f"escape: {event.reason}", actions)
         actions.append(UploadRevision(event.decision))
         return replace(state, reason=f"escape leg: {len(event.decision.waypoints)} "
                        f"waypoints to upload ({event.reason})")

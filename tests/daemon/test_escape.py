@@ -12,6 +12,7 @@ from daemon import supervisor as sv
 from daemon.escape import (
     EXIT_MARGIN_M,
     MIN_LEG_M,
+    TURN_CLOSE_M,
     TurnSide,
     clearance_depth_m,
     escape_heading_rad,
@@ -100,7 +101,9 @@ def test_escape_leaves_the_clearance_without_running_deeper_in(face) -> None:
     # ... but with a tight turn there is one
     res = plan_escape(pos, math.pi / 2, points=face.points, prisms=face.prisms,
                       margin_m=MARGIN_M, clearance_m=100.0, turn_radius_m=20.0)
-    assert res.leg is not None and res.leg.min_distance_m >= MARGIN_M - 1.0
+    assert res.leg is not None
+    # the turn closes in by at most TURN_CLOSE_M (60 m → 20 m)
+    assert res.leg.min_distance_m >= 60.0 - TURN_CLOSE_M - 0.5
 
 
 def test_leg_length_reaches_the_exit_margin(face) -> None:
@@ -215,16 +218,32 @@ def test_fallback_while_inside_becomes_an_escape() -> None:
         [sv.CancelPlan, sv.CommandEscape]
 
 
-def test_no_escape_heading_falls_back_as_before() -> None:
+def test_no_escape_heading_does_what_would_have_been_done_without_the_rule() -> None:
+    # entered flying the mission: it flies on (no fallback is invented)
     state, _ = run([sv.InsideClearance(0.5, True, "x")], ready())
+    assert state.phase is sv.Phase.ESCAPE
     state, actions = run([sv.EscapePlanned(0.6, state.plan_id, None,
                                            "no escape heading clear")], state)
+    assert state.phase is sv.Phase.NOMINAL
+    assert not any(isinstance(a, sv.CommandFallback | sv.RequestPlan) for a in actions)
+    # instead of a plan: the plan from here, as before
+    state, actions = run([sv.ThreatDetected(1.0, "dome")], state)
+    assert state.phase is sv.Phase.ESCAPE and state.escape_else == "plan"
+    state, actions = run([sv.EscapePlanned(1.1, state.plan_id, None, "none")], state)
+    assert state.phase is sv.Phase.THREAT
+    assert [type(a) for a in actions if not isinstance(a, sv.Transition)] == [sv.RequestPlan]
+    # instead of the fallback (no solution): the fallback, as before
+    state, actions = run([sv.PlannerDecided(1.5, sv.PlannerDecision(
+        state.plan_id, sv.DecisionKind.NO_SOLUTION, reason="invalid_start"))], state)
+    assert state.phase is sv.Phase.ESCAPE and state.escape_else == "fallback"
+    state, actions = run([sv.EscapePlanned(1.6, state.plan_id, None,
+                                           "no escape heading clear")], state)
     assert state.phase is sv.Phase.FALLBACK
-    fb = [a for a in actions if isinstance(a, sv.CommandFallback)]
-    assert len(fb) == 1
+    assert len([a for a in actions if isinstance(a, sv.CommandFallback)]) == 1
     assert "no escape heading clear" in state.reason
-    # the hold over, still inside: the escape is tried again, not a plan from inside
-    state, actions = run([sv.Tick(0.6 + CFG.fallback_hold_s + 0.1)], state)
+    # the hold over, still inside: the escape is tried again before any plan
+    state, actions = run([sv.Tick(1.6 + CFG.fallback_hold(state.fallbacks_in_row) + 0.1)],
+                         state)
     assert state.phase is sv.Phase.ESCAPE
     assert not any(isinstance(a, sv.RequestPlan) for a in actions)
 

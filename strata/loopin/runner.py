@@ -85,6 +85,7 @@ class Result:
     daemon_rc: int | None = None
     goal_distance_m: float = math.nan
     fallback_episodes: int = 0  # `fallbacks` counts entries; a held fallback is one episode
+    escapes: int = 0  # escape legs commanded (daemon.escape); not counted in `reroutes`
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -490,9 +491,20 @@ def free_tcp_port() -> int:
 def decision_stats(records: list[dict[str, Any]]) -> dict[str, Any]:
     """Reroutes, layer changes, fallbacks, threats and decision latencies (threat → upload
     started or fallback, seconds of daemon clock) from the daemon's decision log."""
-    reroutes = sum(1 for r in records if r.get("kind") == "upload" and
-                   r.get("result") == "accepted")
+    # accepted uploads are revisions ("reroutes"), except those written in the ESCAPE phase
+    # (session 4: the escape legs, counted apart)
+    reroutes = escape_uploads = 0
+    phase = "nominal"
+    for r in records:
+        if r.get("kind") == "transition":
+            phase = str(r.get("to"))
+        elif r.get("kind") == "upload" and r.get("result") == "accepted":
+            if phase == "escape":
+                escape_uploads += 1
+            else:
+                reroutes += 1
     trans = [r for r in records if r.get("kind") == "transition"]
+    escapes = sum(1 for r in trans if r.get("to") == "escape")
     fallbacks = sum(1 for r in trans if r.get("to") == "fallback")
     # episodes: a held fallback that replans (and falls back again) is one episode, from its
     # first fallback until the mission resumes
@@ -522,7 +534,8 @@ def decision_stats(records: list[dict[str, Any]]) -> dict[str, Any]:
                 layer_changes += 1
             in_layer_change = False
     return {"reroutes": reroutes, "layer_changes": layer_changes, "fallbacks": fallbacks,
-            "fallback_episodes": episodes, "threats": threats,
+            "fallback_episodes": episodes, "escapes": escapes,
+            "escape_uploads": escape_uploads, "threats": threats,
             "latencies": tuple(round(x, 4) for x in latencies)}
 
 
@@ -788,7 +801,7 @@ def judge(prep: Prepared, out: Path, *, t0: float, sitl_rc: int | None,
                        reroutes=dec["reroutes"], layer_changes=dec["layer_changes"],
                        fallbacks=dec["fallbacks"], threats=dec["threats"],
                        fallback_episodes=dec["fallback_episodes"],
-                       decision_latency_s=dec["latencies"])
+                       escapes=dec["escapes"], decision_latency_s=dec["latencies"])
     summary = json.loads(summary_path.read_text())
     verdict = summary.get("verdict", summary)
     collisions = len(verdict.get("collisions", []))
@@ -827,5 +840,6 @@ def judge(prep: Prepared, out: Path, *, t0: float, sitl_rc: int | None,
         decision_latency_s=dec["latencies"], route_length_m=prep.mission.length_m,
         wall_s=wall, out_dir=str(out), detail=detail, sitl_rc=sitl_rc, daemon_rc=daemon_rc,
         goal_distance_m=goal_d, fallback_episodes=dec["fallback_episodes"],
+        escapes=dec["escapes"],
         extra={"sim_time_s": summary.get("time_s"), "stop_reason":
                summary.get("run", {}).get("stop_reason")})

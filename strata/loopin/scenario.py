@@ -13,7 +13,8 @@ are) plus the tables the loop-in needs:
   `airspeed_mps`, `max_bank_deg`, `leg_max_m` (legs are split so the daemon has waypoints
   to rejoin);
 - `[daemon]`: supervisor options (`obstacle_clearance_m`, `r_safe_m`, `planner_budget_s`,
-  `fallback`, ...), `stock_planner` (true: the DDRRT with its default parameters, as
+  `fallback`, `escape` (false: no escape rule, for A/B runs), ...), `stock_planner` (true:
+  the DDRRT with its default parameters, as
   `strata daemon` builds it; default: tuned to the mission's airspeed and turn radius) and
   `link_faults` (`drop_p`, `duplicate_p`, `reorder_p`, `delay_s`,
   `jitter_s`: the loopback link proxy between the daemon and the SITL);
@@ -51,7 +52,7 @@ SUPERVISOR_KEYS = {"fallback": str, "climb_m": float, "r_safe_m": float,
                    "progress_timeout_s": float, "progress_hard_timeout_s": float,
                    "obstacle_memory_s": float,
                    "no_map_planning": bool,
-                   "layer_change_after": int}
+                   "layer_change_after": int, "escape": bool}
 FAULT_KEYS = ("drop_p", "duplicate_p", "reorder_p", "delay_s", "jitter_s")
 APPROACHES = ("head_on", "crossing", "overtaking")
 

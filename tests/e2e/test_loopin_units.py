@@ -37,6 +37,12 @@ def test_a_good_scenario_parses(tmp_path: Path) -> None:
     assert sc.speedup == 5.0 and sc.map.sta_path is None and not sc.map.none
 
 
+def test_a_scenario_can_switch_the_escape_rule_off(tmp_path: Path) -> None:
+    sc = parse_scenario(GOOD.replace('name = "t"', 'name = "t"\n[daemon]\nescape = false',
+                                     1), tmp_path / "s.toml")
+    assert sc.supervisor["escape"] is False
+
+
 @pytest.mark.parametrize("edit, where", [
     (("[route]", "[route]\nfrom_local_m = [0.0, 0.0]"), "route"),
     (("alt_amsl_m = 775.0", ""), "route.alt_amsl_m"),
@@ -50,6 +56,7 @@ def test_a_good_scenario_parses(tmp_path: Path) -> None:
      "daemon.link_faults.drop_p"),
     (('name = "t"', 'name = "t"\n[map]\nsta = "a.sta"\ndem = "b.tif"'), "map"),
     (("[route]", "[route]\nbogus = 1"), "route.bogus"),
+    (('name = "t"', 'name = "t"\n[daemon]\nescape = 1'), "daemon.escape"),
 ])
 def test_mistakes_are_one_line_naming_the_key(tmp_path: Path, edit: tuple[str, str],
                                               where: str) -> None:
@@ -96,6 +103,17 @@ def test_a_held_fallback_that_replans_is_one_episode() -> None:
                         tr("sdr", "upload"), tr("upload", "resume"), tr("resume", "nominal"),
                         *held])
     assert s["fallbacks"] == 6 and s["fallback_episodes"] == 2
+
+
+def test_escape_legs_are_not_counted_as_reroutes() -> None:
+    def tr(a: str, b: str) -> dict[str, object]:
+        return {"kind": "transition", "from": a, "to": b, "t_s": 0.0}
+
+    ok = {"kind": "upload", "result": "accepted"}
+    s = decision_stats([tr("nominal", "escape"), ok, tr("escape", "escape_leg"),
+                        tr("escape_leg", "threat"), tr("threat", "sdr"), tr("sdr", "upload"),
+                        ok, tr("upload", "resume"), tr("resume", "nominal")])
+    assert s["escapes"] == 1 and s["escape_uploads"] == 1 and s["reroutes"] == 1
 
 
 def test_path_point_walks_the_polyline() -> None:

@@ -75,14 +75,17 @@ def test_syclop_is_deterministic_and_respects_the_sample_budget() -> None:
     assert np.array_equal(a.forest_xy, b.forest_xy) and a.checks == b.checks
 
 
-def _counting(world: object) -> tuple[object, list[int]]:
-    """`world` with its layer validity queries counted (calls[0])."""
+def _counting(world: object, names: tuple[str, ...] = ("layer_points_free",
+                                                    "layer_segments_free")
+              ) -> tuple[object, list[int]]:
+    """`world` with its validity queries `names` (default: the layer API) counted
+    (calls[0])."""
     calls = [0]
 
     class Counting:
         def __getattr__(self, name: str) -> object:
             attr = getattr(world, name)
-            if name in ("layer_points_free", "layer_segments_free"):
+            if name in names:
                 def counted(*a: object, **k: object) -> object:
                     calls[0] += 1
                     return attr(*a, **k)
@@ -170,23 +173,6 @@ def test_the_forest_is_a_tree_rooted_at_the_start(kind: str) -> None:
         assert k == roots[0]
 
 
-def _counting_3d(world: object) -> tuple[object, list[int]]:
-    """`world` with its 3-D validity queries counted (calls[0])."""
-    calls = [0]
-
-    class Counting:
-        def __getattr__(self, name: str) -> object:
-            attr = getattr(world, name)
-            if name in ("points_free", "segments_free"):
-                def counted(*a: object, **k: object) -> object:
-                    calls[0] += 1
-                    return attr(*a, **k)
-                return counted
-            return attr
-
-    return Counting(), calls
-
-
 def test_on_a_layered_world_the_geometric_baselines_climb_within_the_cone() -> None:
     """The wall world blocks every route of the lower layer: planar OMPL RRT cannot succeed
     there; in Dubins × altitude (session 4) it may climb over the wall, at ≤ 8°, and its
@@ -214,7 +200,7 @@ def test_on_a_layered_world_the_geometric_baselines_climb_within_the_cone() -> N
 
 def test_the_3d_adapter_counts_one_check_per_query() -> None:
     case = ex.wall_case()
-    counting, calls = _counting_3d(case.world())
+    counting, calls = _counting(case.world(), ("points_free", "segments_free"))
     layers = case.sta_map.layers
     op = OmplParams(total_samples=300, turn_radius_m=case.turn_radius_m,
                     alt_bounds_m=(layers[0].z_lo_m, layers[-1].z_hi_m),

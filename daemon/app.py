@@ -257,7 +257,7 @@ class Daemon:
         self.loiter: FallbackPlan | None = None  # the fallback circle being flown, if any
         self.margin_m = float(getattr(self._planner_port, "world_radius_m", 0.0)) or (
             _map_radius_m(sta_map) if sta_map is not None else DEFAULT_MARGIN_M)
-        self._fallback_world: Any = None
+        self._map_world_: Any = None  # see _map_world
         self._progress_goal: tuple[float, float] | None = None
         self._progress_best_m = math.inf
         self._progress_best_s = 0.0
@@ -271,7 +271,6 @@ class Daemon:
         # sets the leg's origin to the aircraft's position on a change of current item)
         self._leg_origin: tuple[int, tuple[float, float, float]] | None = None
         self.on_upload: Callable[[UploadResult, float], None] | None = None
-        self._escape_world: Any = None  # the map's collision world alone (escape legs)
         self._escape_last_seq: int | None = None  # the escape leg's last item, once written
         self.clearance_depth_m = math.inf  # the last `clearance_depth_m` of the aircraft
         self.ready = threading.Event()
@@ -523,6 +522,17 @@ class Daemon:
                     return
 
     # -- the supervisor --------------------------------------------------------------------
+    def _map_world(self) -> Any:
+        """The collision world of the map alone (no sensed obstacles), built once and shared
+        by the fallback's circle checks and the escape legs (both run on the main loop;
+        each starts from the map alone)."""
+        if self._map_world_ is None:
+            from planning.collision import CollisionWorld
+
+            self._map_world_ = CollisionWorld.from_map(self._map)
+        self._map_world_.clear_sensed()
+        return self._map_world_
+
     def sensed_prisms(self, field: ObstacleField) -> tuple[Any, ...]:
         """The sensed prisms as the planner's world holds them (`unknown_tops` with a map)."""
         if self._map is None:
@@ -729,10 +739,6 @@ class Daemon:
             self._events.put(sv.EscapePlanned(now, a.plan_id, None, "no position"))
             return
         field = self.obstacle_field(now, pose, fresh=True)
-        if self._map is not None and self._escape_world is None:
-            from planning.collision import CollisionWorld
-
-            self._escape_world = CollisionWorld.from_map(self._map)
         ac = self.cfg.aircraft
         v = max(self.telemetry.airspeed_mps or ac.airspeed_mps, ac.airspeed_mps)
         from daemon.planner_adapter import turn_radius_m
@@ -744,7 +750,7 @@ class Daemon:
                           prisms=self.sensed_prisms(field), margin_m=self.margin_m,
                           clearance_m=self.cfg.supervisor.obstacle_clearance_m,
                           turn_radius_m=turn_radius_m(v + 5.0, ac.max_bank_deg),
-                          world=self._escape_world)
+                          world=self._map_world() if self._map is not None else None)
         leg = res.leg
         self._note("escape", plan_id=a.plan_id, reason=res.reason, why=a.reason,
                    depth_m=round(self.clearance_depth_m, 1) if math.isfinite(
@@ -861,17 +867,11 @@ class Daemon:
         tracks = self.tracker.tracks(now, pose) if self.tracker is not None else []
         world = None
         cells = None
-        prisms = field.prisms
+        prisms = self.sensed_prisms(field)
         if self._map is not None:
-            from daemon.planner_adapter import add_sensed, unknown_tops
+            from daemon.planner_adapter import add_sensed
 
-            prisms = unknown_tops(self._map, field.prisms)
-            from planning.collision import CollisionWorld
-
-            if self._fallback_world is None:
-                self._fallback_world = CollisionWorld.from_map(self._map)
-            world = self._fallback_world
-            world.clear_sensed()
+            world = self._map_world()
             add_sensed(world, field.points, prisms, self.cfg.supervisor.obstacle_clearance_m)
             cells = _safe_cell_centres(self._map, pose, self.track)
         kind, climb_m = climbing_fallback(a.kind, a.climb_m, pose.alt_amsl_m,

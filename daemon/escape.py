@@ -174,18 +174,16 @@ def turn_path(position: Sequence[float], course_rad: float, heading_rad: float,
               ) -> tuple[np.ndarray, float]:
     """((M, 2) samples of the turn from `position` on `course_rad` onto `heading_rad` at
     `radius_m`, turning `side`, start and end included; the turn angle, rad ∈ [0, 2π))."""
+    from planning.ddrrt.steering import arc_points
+
     x, y = float(position[0]), float(position[1])
     sgn = 1.0 if side is TurnSide.LEFT else -1.0
     turn = (sgn * (heading_rad - course_rad)) % (2.0 * math.pi)
     if turn < 1e-6:
         return np.array([[x, y]]), 0.0
-    # the centre is on the side of the turn, R from the aircraft
-    cx = x - sgn * radius_m * math.sin(course_rad)
-    cy = y + sgn * radius_m * math.cos(course_rad)
-    a0 = math.atan2(y - cy, x - cx)
     n = max(2, math.ceil(turn * radius_m / step_m) + 1)
-    a = a0 + sgn * np.linspace(0.0, turn, n)
-    return np.column_stack([cx + radius_m * np.cos(a), cy + radius_m * np.sin(a)]), turn
+    s_m = np.linspace(0.0, turn * radius_m, n)
+    return arc_points(x, y, course_rad, sgn / radius_m, s_m)[:, :2], turn
 
 
 def plan_escape(position: Sequence[float], course_rad: float, *, points: np.ndarray,

@@ -138,10 +138,10 @@ class Case:
         # samples grouped by what is there at their altitude (the layer, and which unmapped
         # obstacles span it), not by altitude: a climb has a different altitude every sample
         z = np.round(alts, 3)
+        uz, inv = np.unique(z, return_inverse=True)
         layer = np.array([-1 if (k := self.sta_map.layer_of_altitude(float(v))) is None
-                          else k for v in np.unique(z)])
-        layer_of = dict(zip(np.unique(z).tolist(), layer.tolist(), strict=True))
-        keys = np.array([layer_of[v] for v in z.tolist()], dtype=np.int64)
+                          else k for v in uz], dtype=np.int64)
+        keys = layer[inv]
         for u in self.unmapped:
             keys = keys * 2 + ((u.z_lo_m <= z) & (z <= u.z_hi_m))
         for key in np.unique(keys):
@@ -438,8 +438,7 @@ def run_planner(case: Case, planner: str, seed: int, clock: Clock,
         planner = "ompl_rrt"
     if planner in OMPL_PLANNERS:
         layers = case.sta_map.layers
-        three_d = (len(layers) > 1 and bool(case.turn_radius_m)) if ompl_3d is None \
-            else ompl_3d
+        three_d = _ompl_in_3d(case, ompl_3d)
         alts = tuple(sorted({case.start.alt_amsl_m,
                              *(0.5 * (lay.z_lo_m + lay.z_hi_m) for lay in layers)}))
         op = OmplParams(total_samples=case.total_samples, turn_radius_m=case.turn_radius_m,
@@ -517,8 +516,7 @@ def tune_ompl_range(case: Case, clock: Clock, *, seeds: Sequence[int] = TUNE_SEE
     from planning.protocols import Deadline
 
     r = case.turn_radius_m or 250.0
-    spaces: tuple[bool | None, ...] = ((False, True) if len(case.sta_map.layers) > 1
-                                       and case.turn_radius_m else (None,))
+    spaces: tuple[bool | None, ...] = (False, True) if _ompl_in_3d(case, None) else (None,)
     table = []
     best: tuple[float, float] | None = None
     chosen: tuple[float | None, bool | None] = (None, spaces[-1])
@@ -540,11 +538,19 @@ def tune_ompl_range(case: Case, clock: Clock, *, seeds: Sequence[int] = TUNE_SEE
     return chosen, table
 
 
+def _ompl_in_3d(case: Case, ompl_3d: bool | None) -> bool:
+    """Whether the geometric OMPL planners plan in Dubins × altitude on `case`: `ompl_3d`,
+    or by default when the map has more than one layer and the aircraft a turn radius."""
+    if ompl_3d is None:
+        return len(case.sta_map.layers) > 1 and bool(case.turn_radius_m)
+    return ompl_3d
+
+
 def _space_name(case: Case, ompl_3d: bool | None) -> str:
     """The geometric OMPL planners' state space on `case` (see `run_planner`)."""
-    if ompl_3d is None:
-        ompl_3d = len(case.sta_map.layers) > 1 and bool(case.turn_radius_m)
-    return "dubins_x_altitude" if ompl_3d else ("dubins" if case.turn_radius_m else "r2")
+    if _ompl_in_3d(case, ompl_3d):
+        return "dubins_x_altitude"
+    return "dubins" if case.turn_radius_m else "r2"
 
 
 def bench_planners(cases: Sequence[Case], planners: Sequence[str], runs: int, clock: Clock,

@@ -210,11 +210,10 @@ class OmplPlanner:
             def motion_valid(s1: object, s2: object) -> bool:
                 xy = planner_self._motion_xy(xyh(s1), xyh(s2))
                 q.count("motion")
-                s_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
                 z1, z2 = z_of(s1), z_of(s2)
-                if abs(z2 - z1) > tan_g * float(s_m[-1]) + 1e-9:
+                z, length = _linear_along(xy, z1, z2)
+                if abs(z2 - z1) > tan_g * length + 1e-9:
                     return False  # steeper than the climb/descent cone
-                z = z1 + (z2 - z1) * s_m / max(float(s_m[-1]), 1e-9)
                 xyz = np.column_stack([xy, z])
                 return bool(self.checker.segments_free(xyz[:-1], xyz[1:]).all())
         else:
@@ -272,9 +271,8 @@ class OmplPlanner:
                 pieces, alts = [], []
                 for a, b in itertools.pairwise(states):
                     pc = dubins.shortest(a[:3], b[:3], float(p.turn_radius_m)).sample(5.0)[:, :2]
-                    s_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pc, axis=0).T))])
                     pieces.append(pc)
-                    alts.append(a[3] + (b[3] - a[3]) * s_m / max(float(s_m[-1]), 1e-9))
+                    alts.append(_linear_along(pc, a[3], b[3])[0])
                 path_xy = np.concatenate([pieces[0]] + [pc[1:] for pc in pieces[1:]]) \
                     if pieces else np.array([states[0][:2]])
                 path_alt = np.concatenate([alts[0]] + [al[1:] for al in alts[1:]]) \
@@ -467,6 +465,14 @@ class OmplPlanner:
             arc = dubins_car_arc(a.getX(), a.getY(), a.getYaw(), u, airspeed_mps, d, 5.0)
             pieces.append(arc[1:])
         return np.concatenate(pieces)
+
+
+def _linear_along(xy: np.ndarray, z1_m: float, z2_m: float) -> tuple[np.ndarray, float]:
+    """(altitude at each point of the polyline `xy`, linear in arc length from `z1_m` to
+    `z2_m`; the polyline's length, m): a 3-D motion's altitude profile."""
+    s_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+    length = float(s_m[-1])
+    return z1_m + (z2_m - z1_m) * s_m / max(length, 1e-9), length
 
 
 def _forest_parents(data: object, nv: int) -> np.ndarray:

@@ -506,22 +506,21 @@ def decision_stats(records: list[dict[str, Any]]) -> dict[str, Any]:
     trans = [r for r in records if r.get("kind") == "transition"]
     escapes = sum(1 for r in trans if r.get("to") == "escape")
     fallbacks = sum(1 for r in trans if r.get("to") == "fallback")
-    # episodes: a held fallback that replans (and falls back again) is one episode, from its
-    # first fallback until the mission resumes
-    episodes, in_fallback = 0, False
-    for r in trans:
-        if r.get("to") == "fallback" and not in_fallback:
-            episodes, in_fallback = episodes + 1, True
-        elif r.get("to") in ("resume", "nominal"):
-            in_fallback = False
     threats = sum(1 for r in trans if r.get("to") == "threat")
     layer_changes = 0
     latencies: list[float] = []
     t_threat: float | None = None
     in_layer_change = False
+    # episodes: a held fallback that replans (and falls back again) is one episode, from its
+    # first fallback until the mission resumes
+    episodes, in_fallback = 0, False
     for r in trans:
         to = r.get("to")
         t = float(r.get("t_s", math.nan))
+        if to == "fallback" and not in_fallback:
+            episodes, in_fallback = episodes + 1, True
+        elif to in ("resume", "nominal"):
+            in_fallback = False
         if to == "threat" and r.get("from") in ("nominal", "resume"):
             t_threat = t
         if to == "layer_change":

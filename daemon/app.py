@@ -258,6 +258,7 @@ class Daemon:
         self.margin_m = float(getattr(self._planner_port, "world_radius_m", 0.0)) or (
             _map_radius_m(sta_map) if sta_map is not None else DEFAULT_MARGIN_M)
         self._map_world_: Any = None  # see _map_world
+        self._sensed_prisms: tuple[ObstacleField, tuple[Any, ...]] | None = None
         self._progress_goal: tuple[float, float] | None = None
         self._progress_best_m = math.inf
         self._progress_best_s = 0.0
@@ -534,12 +535,16 @@ class Daemon:
         return self._map_world_
 
     def sensed_prisms(self, field: ObstacleField) -> tuple[Any, ...]:
-        """The sensed prisms as the planner's world holds them (`unknown_tops` with a map)."""
+        """The sensed prisms as the planner's world holds them (`unknown_tops` with a map);
+        computed once per field (the inside check asks at 20 Hz, the field changes only
+        when the remembered points do)."""
         if self._map is None:
             return field.prisms
-        from daemon.planner_adapter import unknown_tops
+        if self._sensed_prisms is None or self._sensed_prisms[0] is not field:
+            from daemon.planner_adapter import unknown_tops
 
-        return unknown_tops(self._map, field.prisms)
+            self._sensed_prisms = (field, unknown_tops(self._map, field.prisms))
+        return self._sensed_prisms[1]
 
     def _watch_inside(self, now: float, pose: Pose, field: ObstacleField) -> None:
         """The escape rule's detection: the aircraft's signed distance to the sensed

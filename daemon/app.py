@@ -30,7 +30,7 @@ import numpy as np
 from daemon import supervisor as sv
 from daemon.config import DaemonConfig, read_signing_key
 from daemon.contacts import ContactSource, IntruderTracker, ObstaclePoint, Pose, obstacle_points
-from daemon.escape import clearance_depth_m, plan_escape
+from daemon.escape import clearance_depth_m, in_danger, nearest_point_m, plan_escape
 from daemon.fallback import FallbackChoice, FallbackPlan, LoiterChecker, choose_fallback
 from daemon.link import LinkEvent, LinkKeeper, MavlinkLink, default_streams
 from daemon.logs import DecisionLog, TlogWriter
@@ -548,20 +548,32 @@ class Daemon:
 
     def _watch_inside(self, now: float, pose: Pose, field: ObstacleField) -> None:
         """The escape rule's detection: the aircraft's signed distance to the sensed
-        clearance (`daemon.escape.clearance_depth_m`, the planner's prisms inflated by r);
-        `InsideClearance` when it goes below 0, and when it is back above ESCAPE_EXIT_M."""
-        if not self.cfg.supervisor.escape:
+        clearance (`daemon.escape.clearance_depth_m`, the planner's prisms inflated by r)
+        and, inside it, its distance to the nearest sensed point (`nearest_point_m`, 3-D);
+        `InsideClearance` when the depth goes below 0 (with `danger` from
+        `daemon.escape.in_danger`), again when the aircraft comes in danger there, and when
+        it is back above ESCAPE_EXIT_M."""
+        s = self.cfg.supervisor
+        if not s.escape:
             return
-        depth = float(clearance_depth_m(np.array([[pose.x_m, pose.y_m]]), pose.alt_amsl_m,
+        pos = (pose.x_m, pose.y_m, pose.alt_amsl_m)
+        depth = float(clearance_depth_m(np.array([pos[:2]]), pose.alt_amsl_m,
                                         self.sensed_prisms(field), self.margin_m)[0])
         self.clearance_depth_m = depth
-        where = f"{-depth:.0f} m inside" if depth < 0 else f"{depth:.0f} m outside"
-        if not self.state.inside and depth < 0.0:
-            self._note("clearance", inside=True, depth_m=round(depth, 1))
-            self._step(sv.InsideClearance(now, True, f"{where} at {pose.alt_amsl_m:.0f} m"))
+        if depth < 0.0:
+            near = nearest_point_m(pos, field.points)
+            danger = in_danger(depth, near, clearance_m=s.obstacle_clearance_m,
+                               escape_depth_m=s.escape_depth_m,
+                               point_margin_m=s.escape_point_margin_m)
+            where = (f"{-depth:.0f} m inside at {pose.alt_amsl_m:.0f} m, nearest sensed point "
+                     f"{near:.0f} m")
+            if not self.state.inside or (danger and not self.state.danger):
+                self._note("clearance", inside=True, depth_m=round(depth, 1),
+                           nearest_m=round(min(near, 1e6), 1), danger=danger)
+                self._step(sv.InsideClearance(now, True, where, danger=danger))
         elif self.state.inside and depth >= ESCAPE_EXIT_M:
             self._note("clearance", inside=False, depth_m=round(min(depth, 1e6), 1))
-            self._step(sv.InsideClearance(now, False, where))
+            self._step(sv.InsideClearance(now, False, f"{depth:.0f} m outside"))
 
     def _watch_threats(self, now: float) -> None:
         pose = self._pose()

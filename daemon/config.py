@@ -80,6 +80,11 @@ class SupervisorSection:
     # the escape rule (daemon.escape): inside the clearance of the sensed obstacles, fly a
     # leg out before any plan or fallback (false: plan and fall back from inside)
     escape: bool = True
+    # ... flying a verified mission or a loiter, the leg is flown only in danger: deeper in
+    # the clearance than this (m), or nearer a sensed point than obstacle_clearance_m less
+    # escape_point_margin_m (m); a plan or a fallback still escapes first at any depth
+    escape_depth_m: float = 25.0
+    escape_point_margin_m: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +151,8 @@ CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "supervisor.climb_m": (_positive, "> 0"),
     "supervisor.lookahead_s": (_positive, "> 0"),
     "supervisor.planner_budget_s": (_positive, "> 0"),
+    "supervisor.escape_depth_m": (lambda v: 0 <= v <= 1000, "in 0..1000"),
+    "supervisor.escape_point_margin_m": (lambda v: v >= 0, ">= 0"),
     "aircraft.airspeed_mps": (lambda v: 5 <= v <= 150, "in 5..150"),
     "aircraft.max_bank_deg": (lambda v: 5 <= v <= 75, "in 5..75"),
     "aircraft.loiter_radius_m": (lambda v: 10 <= v <= 5000, "in 10..5000"),
@@ -223,6 +230,10 @@ def parse(text: str, source: str = "<config>") -> DaemonConfig:
         raise InputFileError(f"{source}: supervisor.progress_hard_timeout_s must be >= "
                              f"supervisor.progress_timeout_s ({sup.progress_timeout_s:g}), got "
                              f"{sup.progress_hard_timeout_s!r}")
+    if sup.escape_point_margin_m >= sup.obstacle_clearance_m:
+        raise InputFileError(f"{source}: supervisor.escape_point_margin_m must be < "
+                             f"supervisor.obstacle_clearance_m ({sup.obstacle_clearance_m:g}), "
+                             f"got {sup.escape_point_margin_m!r}")
     return cfg
 
 

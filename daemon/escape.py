@@ -114,8 +114,36 @@ def clearance_depth_m(xy: np.ndarray, alt_amsl_m: float, prisms: Sequence[Any],
     edge of the sensed clearance: the union of the prisms' footprints buffered by
     `margin_m` (the collision world's inflation r) of the prisms whose z range widened by r
     holds the altitude. Negative inside (how far to the nearest way out of that prism, the
-    distance to its footprint's boundary plus r), positive outside (the distance to the
-    nearest such footprint minus r); +inf when no prism is at that altitude."""
+    distance to its footprint's boundary plus r — of the deepest prism holding the point),
+    positive outside (the distance to the nearest such footprint minus r); +inf when no
+    prism is at that altitude.
+
+    One vectorised pass: the (N, M) point–footprint distances in a single shapely call, and
+    the distances to the boundaries only for the (few) pairs whose point lies in the
+    footprint (distance 0) — the same answers as the per-prism loop it replaced
+    (`_clearance_depth_loop_m`, kept for the test that says so)."""
+    p = np.asarray(xy, dtype=float).reshape(-1, 2)
+    out = np.full(len(p), np.inf)
+    prs = _footprint_arrays(prisms, margin_m, alt_amsl_m)
+    if not prs or len(p) == 0:
+        return out
+    fps = np.array([pr.footprint for pr in prs], dtype=object)
+    pts = shapely.points(p)
+    dist = shapely.distance(pts[:, None], fps[None, :])  # (N, M), 0 in (or on) a footprint
+    depth = dist - margin_m  # outside a footprint: the distance less r (< 0 within r)
+    i, j = np.nonzero(dist <= 0.0)
+    if i.size:
+        depth[i, j] = -(shapely.distance(pts[i], shapely.boundary(fps[j])) + margin_m)
+    inside = depth < 0.0
+    deepest = np.where(inside, depth, 0.0).min(axis=1)
+    nearest_out = np.where(inside, np.inf, depth).min(axis=1)
+    return np.where(inside.any(axis=1), deepest, nearest_out)
+
+
+def _clearance_depth_loop_m(xy: np.ndarray, alt_amsl_m: float, prisms: Sequence[Any],
+                            margin_m: float) -> np.ndarray:
+    """`clearance_depth_m` as it was computed before session 5: one shapely pass per prism
+    (the reference the vectorised version is tested and timed against)."""
     p = np.asarray(xy, dtype=float).reshape(-1, 2)
     out = np.full(len(p), np.inf)
     prs = _footprint_arrays(prisms, margin_m, alt_amsl_m)
@@ -141,6 +169,51 @@ def is_inside(position: Sequence[float], prisms: Sequence[Any], margin_m: float)
     (`clearance_depth_m` < 0): the planner could not start from it."""
     x, y, z = (float(v) for v in position)
     return bool(clearance_depth_m(np.array([[x, y]]), z, prisms, margin_m)[0] < 0.0)
+
+
+# -- the trigger: "cannot plan from here" and "in danger" -------------------------------------
+ESCAPE_DEPTH_M = 25.0  # default `supervisor.escape_depth_m` (see `in_danger`)
+POINT_MARGIN_M = 10.0  # default `supervisor.escape_point_margin_m` (see `in_danger`)
+
+
+def cannot_plan_from(depth_m: float) -> bool:
+    """A DDRRT plan or a fallback circle may not start here: the aircraft is inside the
+    sensed clearance at all (`clearance_depth_m` < 0; the planner's start would not be
+    free). Before a plan or a fallback is computed from such a point, the escape comes
+    first."""
+    return bool(depth_m < 0.0)
+
+
+def nearest_point_m(position: Sequence[float], points: np.ndarray) -> float:
+    """The 3-D distance (m) from `position` (x_m, y_m, alt_amsl_m) to the nearest remembered
+    sensed point of `points` (N, 3); +inf when there is none."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    if len(p) == 0:
+        return math.inf
+    return float(np.sqrt(((p - np.asarray(position, dtype=float)[:3]) ** 2).sum(axis=1).min()))
+
+
+def in_danger(depth_m: float, nearest_point_m: float, *, clearance_m: float,
+              escape_depth_m: float = ESCAPE_DEPTH_M,
+              point_margin_m: float = POINT_MARGIN_M) -> bool:
+    """Flying a verified mission (or a loiter), an escape leg is worth its detour and its
+    mission write: the aircraft is inside the sensed clearance (`depth_m` < 0) and either
+    deeper than `escape_depth_m`, or nearer the nearest remembered sensed point (3-D,
+    `nearest_point_m`) than the obstacle clearance `clearance_m` less `point_margin_m`.
+
+    The prisms are the sensed points' 50 m cells grown by the clearance, so their edge can
+    lie a cell's width further from the points than the clearance: a revised mission
+    tracked a few metres off its line enters them while every sensed point is still far
+    (the README demo: 0.9 m inside, 164 m from the nearest point; the session-4 campaigns:
+    0–5 m inside at 130–190 m). The depth tolerance is above that tracking error and below
+    a cell's width, so a course that keeps closing in is still caught within ~1 s of flight
+    at 25–35 m/s; the point distance catches an approach to the points themselves however
+    shallow the prism edge (a point at a cell's corner). 3-D, not horizontal: it is the
+    clearance the threat monitor and the planner's obstacle boxes keep, and the smaller of
+    the two (a point below or above the aircraft counts as near as it is)."""
+    if not depth_m < 0.0:
+        return False
+    return bool(depth_m < -escape_depth_m or nearest_point_m < clearance_m - point_margin_m)
 
 
 def escape_heading_rad(position: Sequence[float], points: np.ndarray, near_m: float,
@@ -305,5 +378,6 @@ def _map_free(world: Any, path_xy: np.ndarray, alt_amsl_m: float) -> bool:
     return bool(np.all(world.segments_free(xyz[k:-1], xyz[k + 1:])))
 
 
-__all__ = ["EXIT_MARGIN_M", "EscapeLeg", "EscapeResult", "TurnSide", "clearance_depth_m",
-           "escape_heading_rad", "is_inside", "plan_escape", "turn_path"]
+__all__ = ["ESCAPE_DEPTH_M", "EXIT_MARGIN_M", "POINT_MARGIN_M", "EscapeLeg", "EscapeResult",
+           "TurnSide", "cannot_plan_from", "clearance_depth_m", "escape_heading_rad",
+           "in_danger", "is_inside", "nearest_point_m", "plan_escape", "turn_path"]

@@ -11,11 +11,16 @@ planner has no solution, the upload fails, or any phase times out.
 
 The escape rule (ours, `daemon.escape`): the daemon reports, as `InsideClearance` events,
 when the aircraft enters the clearance of the sensed obstacle field (the planner's
-inflated prisms: no plan can start there, no loiter circle through it is clear) and when it
-is out again by a margin. While inside, every plan request and every fallback — and the
-entry itself, flying the mission or a fallback — becomes ESCAPE instead: the daemon
-computes a flyable leg out (`CommandEscape` → `EscapePlanned`), the leg is written through
-the guarded revision (`UploadRevision`, phase ESCAPE), then flown (ESCAPE_LEG) until the
+inflated prisms: no plan can start there, no loiter circle through it is clear), when it
+is *in danger* there (`daemon.escape.in_danger`: deeper than a tolerance, or nearer a
+sensed point than the clearance less a margin — the event's `danger`, latched until the
+aircraft is out), and when it is out again by a margin. While inside at all, every plan
+request and every fallback becomes ESCAPE instead (`escape.cannot_plan_from`), and so does
+an entry while a plan is computed; flying a verified mission (NOMINAL, RESUME, a revision
+just verified) or a fallback's loiter (held or not), only danger does — a shallow entry
+(a revised mission tracked a few metres off its line) flies on. The daemon computes a
+flyable leg out (`CommandEscape` → `EscapePlanned`), the leg is written through the
+guarded revision (`UploadRevision`, phase ESCAPE), then flown (ESCAPE_LEG) until the
 aircraft is out; then the normal sequence resumes from outside (a plan, or the held
 fallback after `NoProgress`). No clear escape heading, a failed upload, the leg flown
 without getting out, or a timeout: the fallback as before. Every phase has a
@@ -200,11 +205,14 @@ class NoProgress:
 @dataclass(frozen=True)
 class InsideClearance:
     """The aircraft entered (`inside`) the clearance of the sensed obstacle field, or left
-    it by the exit margin (not `inside`); `reason` says where (for the decision log)."""
+    it by the exit margin (not `inside`); `danger`: inside and in danger there
+    (`daemon.escape.in_danger`, measured by the daemon; the default, an entry in danger, is
+    the rule before session 5); `reason` says where (for the decision log)."""
 
     now_s: float
     inside: bool
     reason: str = ""
+    danger: bool = True
 
 
 @dataclass(frozen=True)
@@ -339,6 +347,7 @@ class SupervisorState:
     gave_up: bool = False  # NoProgress: the fallback is held (no replan, no resume)
     fallbacks_in_row: int = 0  # fallbacks since the last accepted revision or NOMINAL
     inside: bool = False  # the aircraft is inside the sensed clearance (`InsideClearance`)
+    danger: bool = False  # ... and was in danger there since it came in (latched until out)
     escapes: int = 0  # escape legs commanded
     # what the escape being computed replaced, done if no escape heading is clear (as
     # without the rule): "plan", "fallback", "nominal", "resume" or "hold" (a fallback)
@@ -454,12 +463,13 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
                             f"waypoints to upload", actions)
     elif isinstance(event, UploadFinished):
         if phase is Phase.UPLOAD:
-            if event.outcome is UploadOutcome.ACCEPTED and cfg.escape and state.inside:
-                # the revision is on the autopilot, but the aircraft is inside the sensed
-                # clearance: out first (the escape's upload resumes AUTO after a fallback)
+            if event.outcome is UploadOutcome.ACCEPTED and cfg.escape and state.danger:
+                # the revision is on the autopilot, but the aircraft is in danger inside the
+                # sensed clearance: out first (the escape's upload resumes AUTO after a
+                # fallback); shallow inside, the verified revision is flown
                 state = replace(state, fallbacks_in_row=0)
-                state = _escape(state, now, "revised mission verified, but inside the "
-                                "sensed clearance: escape first", actions, "resume")
+                state = _escape(state, now, "revised mission verified, but in danger inside "
+                                "the sensed clearance: escape first", actions, "resume")
             elif event.outcome is UploadOutcome.ACCEPTED:
                 state = replace(state, fallbacks_in_row=0)
                 if state.fell_back:  # the autopilot is loitering/climbing/RTL: back to AUTO
@@ -491,24 +501,33 @@ def step(state: SupervisorState, event: Event, cfg: SupervisorConfig
     return _gate(state, actions)
 
 
-ESCAPE_ON_ENTRY = (Phase.NOMINAL, Phase.RESUME, Phase.FALLBACK, *PLANNING_PHASES)
+# flying something already verified (the mission, a revision, a loiter): escape only when
+# in danger; computing a plan (whose answer would start behind the aircraft): at any entry
+ESCAPE_IN_DANGER = (Phase.NOMINAL, Phase.RESUME, Phase.FALLBACK)
+ESCAPE_ON_ENTRY = PLANNING_PHASES
 
 
 def _on_inside(state: SupervisorState, event: InsideClearance, cfg: SupervisorConfig,
                actions: list[Action]) -> SupervisorState:
-    """Entering the clearance flying the mission, a fallback or while planning: escape now
-    (not during an upload — its outcome decides — nor a held fallback). Leaving it while
+    """Inside the clearance while a plan is computed: escape now. Flying the mission, a
+    revision or a fallback's loiter (held after `NoProgress` too): escape only once in
+    danger (`event.danger`, latched in `state.danger` until out); a shallow entry flies on
+    (a plan or a fallback asked for meanwhile escapes first: `_plan`, `_fallback`). Not
+    during an upload (its outcome decides) nor while escaping. Leaving the clearance while
     the escape leg is flown (or written): the normal sequence resumes."""
     now = event.now_s
-    state = replace(state, inside=event.inside)
+    state = replace(state, inside=event.inside,
+                    danger=event.inside and (state.danger or event.danger))
     if not cfg.escape:
         return state
     if event.inside:
+        where = f"inside the sensed clearance: {event.reason}"
         if state.phase in ESCAPE_ON_ENTRY and not state.gave_up:
+            state = _escape(state, now, where, actions, "plan")
+        elif state.phase in ESCAPE_IN_DANGER and state.danger:
             otherwise = {Phase.NOMINAL: "nominal", Phase.RESUME: "resume",
-                         Phase.FALLBACK: "hold"}.get(state.phase, "plan")
-            state = _escape(state, now, f"inside the sensed clearance: {event.reason}",
-                            actions, otherwise)
+                         Phase.FALLBACK: "hold"}[state.phase]
+            state = _escape(state, now, f"{where} (in danger)", actions, otherwise)
         return state
     if state.phase is Phase.ESCAPE_LEG:
         return _after_escape(state, now, f"out of the sensed clearance: {event.reason}",

@@ -214,6 +214,13 @@ class DdrrtParams:
     max_chord_m: float = 100.0
     free_range_m: float | None = None  # reach of a free extension (None: unbounded)
     keep_free_prefix: bool = True
+    # Session 5 (ours): a free fixed-wing extension to a target the nose does not face is
+    # the whole turn-then-straight way there, one edge and one node (`Steering.cs_edges`);
+    # False: the turn alone, the straight leg a second extension.
+    cs_edges: bool = True
+    # Session 5 (ours): SDR failing for the tree the last breach rooted, before any
+    # waypoint, undoes that breach once: its root is a dead end (`_pocket`).
+    breach_undo: bool = True
     root_loiter_check: bool = True  # fixed-wing: a new tree's root needs a free loiter circle
     heading_weight_m: float | None = None  # None: R for fixed-wing, 0 holonomic
     time_indexed: bool = True
@@ -231,7 +238,8 @@ class DdrrtParams:
     def steering(self) -> Steering:
         step = None if self.step_s is None else self.airspeed_mps * self.step_s
         return Steering(self.turn_radius_m, step, self.chord_tol_m,
-                        max_chord_m=self.max_chord_m, range_m=self.free_range_m)
+                        max_chord_m=self.max_chord_m, range_m=self.free_range_m,
+                        cs_edges=self.cs_edges)
 
 
 @dataclass(frozen=True)
@@ -331,6 +339,12 @@ class _Run:
     cut_probes: int = 0
     layer_cut_x: float | None = None
     head_unshortened_m: float | None = None  # the branch to a climb before `shorten`
+    # the tree the last SDR breach rooted and that episode's C_safe node (cleared when a
+    # waypoint is reached), and the roots found to be dead ends (`breach_undo`, `_pocket`)
+    breach_tree: int | None = None
+    breach_safe_node: int = 0
+    dead_roots: list[tuple[float, float]] = field(default_factory=list)
+    breach_undone: bool = False  # at most once per solve
     # (origin x_m, y_m, unit along-route x, y, along-route max m, across half-width m)
 
 
@@ -382,7 +396,8 @@ class DDRRT:
 
     def _arc_key(self, node: int, ext: Extension) -> tuple[int, int] | None:
         """Cache key of a max-rate turn (or a straight along the heading) leaving `node`:
-        every such edge from the node is a prefix of the same arc (fixed-wing only)."""
+        every such edge from the node is a prefix of the same arc (fixed-wing only). A
+        turn-then-straight edge's turn is such a prefix too (its key is the turn's)."""
         if not self.params.arc_cache or not self.steer.fixed_wing:
             return None
         kmax = self.steer.max_curvature_per_m
@@ -401,36 +416,48 @@ class DDRRT:
         for the others: an edge no longer than a verified free one is free, an edge that
         covers a chord found blocked is blocked (its free chords: those before that chord)
         — no query is spent. Same node ⇒ same times along the arc, so this holds for
-        time-indexed queries too; the chords differ only within the chord tolerance."""
+        time-indexed queries too; the chords differ only within the chord tolerance. A
+        turn-then-straight edge whose turn covers a blocked chord is blocked the same way;
+        its straight tail is always asked."""
         p = run.forest.pose[node]
-        n = self.steer.chord_count(ext.length_m, ext.curvature_per_m)
+        n = self.steer.edge_chords(ext)
         key = self._arc_key(node, ext)
+        arc_m = ext.arc_m
         if key is not None and key in run.arc_cache:
             free_m, blk_lo, blk_hi = run.arc_cache[key]
-            if ext.length_m <= free_m + 1e-9:
+            if ext.tail_m <= 0.0 and ext.length_m <= free_m + 1e-9:
                 run.arc_cache_hits += 1
                 return True, n
-            if ext.length_m >= blk_hi - 1e-9:
+            if arc_m >= blk_hi - 1e-9:
                 run.arc_cache_hits += 1
-                return False, min(n, int(blk_lo / (ext.length_m / n) + 1e-9))
+                n_arc = self.steer.chord_count(arc_m, ext.curvature_per_m)
+                return False, min(n_arc, int(blk_lo / (arc_m / n_arc) + 1e-9))
         pts = self.steer.chords(float(p[X]), float(p[Y]), float(p[PSI]), ext)
         ts = None
         if run.queries.time_indexed:
-            s = np.linspace(0.0, ext.length_m, pts.shape[0])
-            ts = float(p[T]) + s / self.params.airspeed_mps
+            ts = float(p[T]) + self.steer.chord_s(ext) / self.params.airspeed_mps
         k = run.queries.motion_prefix(pts[:, :2], ts)
         ok = k == pts.shape[0] - 1
         if not ok:
             run.blocked_xy.append((float(pts[k + 1, X]), float(pts[k + 1, Y])))
         if key is not None:
             free_m, blk_lo, blk_hi = run.arc_cache.get(key, (0.0, math.inf, math.inf))
-            chord = ext.length_m / (pts.shape[0] - 1)
-            if ok:
-                free_m = max(free_m, ext.length_m)
+            if ext.tail_m > 0.0:
+                sk = self.steer.chord_s(ext)
+                if ok or sk[k + 1] > arc_m + 1e-9:  # the turn itself is free
+                    free_m = max(free_m, arc_m)
+                else:
+                    free_m = max(free_m, float(sk[k]))
+                    if sk[k + 1] < blk_hi:
+                        blk_lo, blk_hi = float(sk[k]), float(sk[k + 1])
             else:
-                free_m = max(free_m, k * chord)
-                if (k + 1) * chord < blk_hi:
-                    blk_lo, blk_hi = k * chord, (k + 1) * chord
+                chord = ext.length_m / (pts.shape[0] - 1)
+                if ok:
+                    free_m = max(free_m, ext.length_m)
+                else:
+                    free_m = max(free_m, k * chord)
+                    if (k + 1) * chord < blk_hi:
+                        blk_lo, blk_hi = k * chord, (k + 1) * chord
             run.arc_cache[key] = (free_m, blk_lo, blk_hi)
         return ok, k
 
@@ -482,6 +509,14 @@ class DDRRT:
         if k <= 0 or not self.params.keep_free_prefix:
             return
         p = run.forest.pose[node]
+        if ext.tail_m > 0.0:
+            s = self.steer.chord_s(ext)
+            keep = int(np.searchsorted(s, s[k] - 2.0 * (self.params.turn_radius_m or 0.0)
+                                       + 1e-9, side="right")) - 1
+            if keep > 0:
+                self._add(run, node, self.steer.truncated(float(p[X]), float(p[Y]),
+                                                          float(p[PSI]), ext, keep))
+            return
         n = self.steer.chord_count(ext.length_m, ext.curvature_per_m)
         chord = ext.length_m / n
         back = math.ceil(2.0 * (self.params.turn_radius_m or 0.0) / chord) if chord else 0
@@ -537,7 +572,7 @@ class DDRRT:
         p = run.forest.pose[node]
         t = float(p[T]) + ext.length_m / self.params.airspeed_mps
         i = run.forest.add((ext.end_x_m, ext.end_y_m, run.alt_m, ext.end_heading_rad, t), node,
-                           ext.curvature_per_m, ext.length_m, new_tree)
+                           ext.curvature_per_m, ext.length_m, new_tree, tail=ext.tail_m)
         run.node_sample.append(run.samples)
         return i
 
@@ -602,6 +637,7 @@ class DDRRT:
                                     f"waypoint {run.seq.active} reached"))
             run.seq = run.seq.advance()
             run.last_safe_node = node
+            run.breach_tree = None
             if run.route:
                 idx, _ = self._cell_of(run, pos)
                 if idx >= 0:
@@ -609,6 +645,7 @@ class DDRRT:
         return False
 
     def _enter_sdr(self, run: _Run) -> None:
+        """B3: SDR bounded by C_safe and the next cells."""
         assert self.sta_map is not None
         safe_xy = run.forest.pose[run.last_safe_node, :2]
         idx, cell = self._cell_of(run, safe_xy)
@@ -789,6 +826,7 @@ class DDRRT:
             x2 = np.array(map_one(u, v, g_next, self.params.sampler))
             node, ext, ok = self._try_extend(run, x2, run.active_tree)
             if (ok and in_cell(ext.end_x_m, ext.end_y_m, g_next)
+                    and not (run.dead_roots and self._dead_root(run, ext))
                     and self._viable_root(run, node, ext)):
                 new_node = self._add(run, node, ext, new_tree=True)
                 run.active_tree = int(run.forest.tree[new_node])
@@ -917,9 +955,7 @@ class DDRRT:
         lg = geom[last]
         last_xy = np.array([[lg[0], lg[2]], [lg[1], lg[4]], [lg[1], lg[5]], [lg[0], lg[3]]])
         f = run.forest
-        lo = f.tree_roots[run.active_tree]
-        hi = f.tree_roots[run.active_tree + 1] if run.active_tree + 1 < f.n_trees else f.n
-        tree_xy = f.pose[lo:hi, :2]
+        tree_xy = f.pose[f.members(run.active_tree), :2]
         all_xy = f.pose[: f.n, :2]
         goal = np.asarray(problem.goal_xy, float)
         pts = np.unique(np.asarray(run.blocked_xy[-16:], float).round(3), axis=0)
@@ -1062,9 +1098,8 @@ class DDRRT:
             for e in edges:
                 c = self.steer.chords(x, y, h, e)
                 parts.append(c[:, :2] if not parts else c[1:, :2])
-                starts.append(s0 + np.linspace(0.0, e.length_m, c.shape[0])
-                              if not starts else
-                              s0 + np.linspace(0.0, e.length_m, c.shape[0])[1:])
+                starts.append(s0 + self.steer.chord_s(e) if not starts else
+                              s0 + self.steer.chord_s(e)[1:])
                 s0 += e.length_m
                 x, y, h = e.end_x_m, e.end_y_m, e.end_heading_rad
             pts = np.vstack(parts)
@@ -1082,6 +1117,8 @@ class DDRRT:
                                 f"tree rooted in cell {sched.current_cell} after {sched.used} "
                                 f"of {sched.budget} SDR seeds", sched.window))
         last = sched.current_cell
+        run.breach_tree = run.active_tree
+        run.breach_safe_node = run.last_safe_node
         run.route_pos = run.route.index(last) if last in run.route else run.route_pos
         # Waypoints in the cells behind the breach (a pinch point on the breached cell's side
         # included) are behind the aircraft: skip them.
@@ -1093,6 +1130,43 @@ class DDRRT:
         run.queries.phase = "pdr"
         run.bias = AdaptiveBias.start(self.params.bias_rule)
         run.schedule = None
+
+    def _pocket(self, run: _Run) -> bool:
+        """Ours (session 5, `breach_undo`): SDR failed for the tree the last breach rooted,
+        before it reached any waypoint. Appendix A roots a tree wherever a connection into
+        TC_next succeeds, which may be a pocket of that cell beside the obstacle, closed
+        ahead (with `cs_edges` the connection reaches anywhere in the cell); from inside it
+        the window is rightly found cut, but the aircraft is not stuck — the tree the
+        breach left from is not in the pocket. So, once per solve and not when the layer
+        is proven cut (`layer_cut`: a wall, not a pocket), the breach is undone: its root
+        is marked dead (no new root within 2R of it), the tree before it is active again
+        and SDR restarts in the window it breached, before B6 is asked."""
+        if (not self.params.breach_undo or run.breach_tree is None or run.breach_undone
+                or run.active_tree != run.breach_tree or run.layer_cut_x is not None
+                or run.samples >= self.params.total_samples):
+            return False
+        run.breach_undone = True
+        sched = run.schedule
+        assert sched is not None
+        root = run.forest.tree_roots[run.breach_tree]
+        run.dead_roots.append((float(run.forest.pose[root, X]), float(run.forest.pose[root, Y])))
+        self._event(run, Event(EventKind.SDR_FAILED, run.samples,
+                               f"SDR failed ({sched.current_cell} → {sched.next_cell}) from the "
+                               f"tree the last breach rooted: that root is a dead end, SDR "
+                               f"again from the tree before it", sched.window))
+        run.breach_tree = None
+        run.last_safe_node = run.breach_safe_node
+        self._enter_sdr(run)
+        run.active_tree = int(run.forest.tree[int(run.forest.parent[root])])
+        return True
+
+    def _dead_root(self, run: _Run, ext: Extension) -> bool:
+        """A new root this near (2R; holonomic: the waypoint tolerance) a root found to be a
+        dead end (`_pocket`)?"""
+        r = self.params.turn_radius_m
+        reach = 2.0 * r if r else self.params.waypoint_tol_m
+        return any(math.hypot(ext.end_x_m - x, ext.end_y_m - y) < reach
+                   for x, y in run.dead_roots)
 
     def _reroute(self, run: _Run, problem: PlanProblem) -> tuple[bool, PlanStatus | None]:
         """After SDR failure: (continue growing?, terminal status if any)."""
@@ -1231,6 +1305,8 @@ class DDRRT:
                 if outcome is SdrOutcome.BREACHED:
                     self._after_breach(run)
                 elif outcome is SdrOutcome.FAILED:
+                    if self._pocket(run):
+                        continue
                     failed_sched, failed_budget = run.schedule, run.budget
                     n_excluded = len(run.excluded)
                     cont, status = self._reroute(run, problem)

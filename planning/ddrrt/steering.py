@@ -24,8 +24,11 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Extension:
-    """One proposed edge: an arc of `length_m` with signed `curvature_per_m` (left > 0) from a
-    node to `end` (x_m, y_m, heading_rad); `reached` when it ends on the target."""
+    """One proposed edge: an arc with signed `curvature_per_m` (left > 0) from a node, then a
+    straight leg of `tail_m` along the arc's final heading (0: the arc alone), to `end`
+    (x_m, y_m, heading_rad); `length_m` is the whole edge's; `reached` when it ends on the
+    target. A tail is the Dubins "turn, then straight" way to a point as ONE edge
+    (`Steering.cs_edges`)."""
 
     end_x_m: float
     end_y_m: float
@@ -33,6 +36,12 @@ class Extension:
     length_m: float
     curvature_per_m: float
     reached: bool
+    tail_m: float = 0.0
+
+    @property
+    def arc_m(self) -> float:
+        """Length (m) of the arc before the straight tail."""
+        return self.length_m - self.tail_m
 
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
@@ -68,6 +77,12 @@ class Steering:
     `step_m` None: free extension (Figure 34 right), else V·Δt (Figure 34 left).
     `free_turn_limit_rad`: in free fixed-wing mode, an arc that cannot reach its target turns at
     most this much (a free arc could otherwise circle forever).
+    `cs_edges` (free fixed-wing mode): a target the nose does not face is reached by ONE edge,
+    the max-rate turn onto the tangent through it and the straight leg along that tangent
+    (the shortest flyable way to a point with a free final heading), where the default stops
+    at the end of the turn and leaves the straight leg to a second extension (and node). The
+    source's free extension reaches its sample (Figure 34, right; Appendix A's connection
+    into TC_next assumes it); this is that for an aircraft that must turn first.
     """
 
     turn_radius_m: float | None = None
@@ -77,6 +92,7 @@ class Steering:
     max_chord_m: float = 100.0  # long free arcs are cut so a blocked one keeps a free prefix
     range_m: float | None = None  # free extension's reach (None: unbounded)
     facing_tol_rad: float = math.radians(5.0)  # below this bearing error: one arc to target
+    cs_edges: bool = False  # free fixed-wing: turn + straight to the target as one edge
 
     def __post_init__(self) -> None:
         if self.turn_radius_m is not None and self.turn_radius_m < 0:
@@ -124,6 +140,10 @@ class Steering:
             # (A single arc through the target would bulge wide when the target is abeam.)
             # A target inside the turning circle on its own side is approached by turning
             # the other way.
+            if self.cs_edges and self.step_m is None:
+                cs = self._cs_edge(x, y, psi, tx, ty, alpha, step)
+                if cs is not None:
+                    return cs
             kappa, turn = self._turn_to_face(x, y, psi, tx, ty, alpha)
             length = min(step, turn / kmax)
             reached = False
@@ -131,6 +151,38 @@ class Steering:
             return Extension(tx, ty, psi + kappa * length, length, kappa, True)
         ex, ey, eh = arc_point(x, y, psi, kappa, length)
         return Extension(ex, ey, eh, length, kappa, False)
+
+    def _cs_edge(self, x: float, y: float, psi: float, tx: float, ty: float, alpha: float,
+                 reach_m: float) -> Extension | None:
+        """The turn-then-straight edge to the target (`cs_edges`), exact: the turning circle
+        on the target's side (the other side when the target is inside that circle), the
+        tangent from the target to it, the max-rate arc to the tangent point, the straight
+        leg to the target. Cut to `reach_m` (the free range) when longer. None when the
+        target is inside both turning circles (no such path: the default turn limit)."""
+        r = float(self.turn_radius_m)  # type: ignore[arg-type]
+        first = math.copysign(1.0, alpha if alpha != 0 else 1.0)
+        for sign in (first, -first):
+            cx, cy = x - sign * r * math.sin(psi), y + sign * r * math.cos(psi)
+            d = math.hypot(tx - cx, ty - cy)
+            if d <= r * (1.0 + 1e-9):
+                continue
+            beta = math.atan2(ty - cy, tx - cx)
+            phi0 = psi - sign * 0.5 * math.pi  # the start's angle seen from the centre
+            phi = beta - sign * math.acos(r / d)  # the tangent point's
+            turn = (sign * (phi - phi0)) % (2.0 * math.pi)
+            arc = r * turn
+            kappa = sign / r
+            ax, ay, ah = arc_point(x, y, psi, kappa, arc)
+            tail = math.sqrt(max(d * d - r * r, 0.0))
+            if arc + tail > reach_m:
+                if arc >= reach_m:
+                    ex, ey, eh = arc_point(x, y, psi, kappa, reach_m)
+                    return Extension(ex, ey, eh, reach_m, kappa, False)
+                t = reach_m - arc
+                return Extension(ax + t * math.cos(ah), ay + t * math.sin(ah), ah, reach_m,
+                                 kappa, False, t)
+            return Extension(tx, ty, ah, arc + tail, kappa, True, tail)
+        return None
 
     def _turn_to_face(self, x: float, y: float, psi: float, tx: float, ty: float,
                       alpha: float) -> tuple[float, float]:
@@ -166,9 +218,35 @@ class Steering:
             n = max(n, math.ceil(length_m / max_piece))
         return max(1, n)
 
+    def edge_chords(self, ext: Extension) -> int:
+        """Chords of the whole edge: the arc's, then the straight tail's (`chord_count`)."""
+        if ext.tail_m <= 0.0:
+            return self.chord_count(ext.length_m, ext.curvature_per_m)
+        return self.chord_count(ext.arc_m, ext.curvature_per_m) + self.chord_count(
+            ext.tail_m, 0.0)
+
+    def chord_s(self, ext: Extension) -> np.ndarray:
+        """(n + 1,) arc length (m) along the edge at each chord end (`chords`' points)."""
+        if ext.tail_m <= 0.0:
+            n = self.chord_count(ext.length_m, ext.curvature_per_m)
+            return np.linspace(0.0, ext.length_m, n + 1)
+        n1 = self.chord_count(ext.arc_m, ext.curvature_per_m)
+        n2 = self.chord_count(ext.tail_m, 0.0)
+        return np.concatenate([np.linspace(0.0, ext.arc_m, n1 + 1),
+                               ext.arc_m + np.linspace(0.0, ext.tail_m, n2 + 1)[1:]])
+
     def truncated(self, x: float, y: float, psi: float, ext: Extension, chords: int
                   ) -> Extension:
         """The first `chords` chords of `ext` (its collision-free prefix) as an edge."""
+        if ext.tail_m > 0.0:
+            s = float(self.chord_s(ext)[chords])
+            if s <= ext.arc_m + 1e-9:
+                ex, ey, eh = arc_point(x, y, psi, ext.curvature_per_m, s)
+                return Extension(ex, ey, eh, s, ext.curvature_per_m, False)
+            ax, ay, ah = arc_point(x, y, psi, ext.curvature_per_m, ext.arc_m)
+            t = s - ext.arc_m
+            return Extension(ax + t * math.cos(ah), ay + t * math.sin(ah), ah, s,
+                             ext.curvature_per_m, False, t)
         n = self.chord_count(ext.length_m, ext.curvature_per_m)
         s = ext.length_m * chords / n
         if ext.curvature_per_m == 0.0:
@@ -178,6 +256,16 @@ class Steering:
 
     def chords(self, x: float, y: float, psi: float, ext: Extension) -> np.ndarray:
         """(n + 1, 3) poses at the chord ends of the edge `ext` leaving (x, y, psi)."""
+        if ext.tail_m > 0.0:
+            s = self.chord_s(ext)
+            on_arc = s <= ext.arc_m
+            ax, ay, ah = arc_point(x, y, psi, ext.curvature_per_m, ext.arc_m)
+            tail = np.column_stack([ax + (s[~on_arc] - ext.arc_m) * math.cos(ah),
+                                    ay + (s[~on_arc] - ext.arc_m) * math.sin(ah),
+                                    np.full(int((~on_arc).sum()), ah)])
+            pts = np.vstack([arc_points(x, y, psi, ext.curvature_per_m, s[on_arc]), tail])
+            pts[-1, 0], pts[-1, 1] = ext.end_x_m, ext.end_y_m
+            return pts
         n = self.chord_count(ext.length_m, ext.curvature_per_m)
         if n == 1:
             return np.array([[x, y, psi], [ext.end_x_m, ext.end_y_m, ext.end_heading_rad]])

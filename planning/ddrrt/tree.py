@@ -29,20 +29,24 @@ class Forest:
         self.tree = np.empty(capacity, dtype=np.int32)
         self.kappa = np.empty(capacity)
         self.length = np.empty(capacity)
+        self.tail = np.empty(capacity)  # straight leg after the arc (m; `Extension.tail_m`)
         self.n = 0
         self.n_trees = 0
         self.tree_roots: list[int] = []
+        # every tree is the contiguous range from its root to the next root while only the
+        # newest tree grows (Appendix A); an older tree made active again breaks that
+        self.contiguous = True
 
     def _grow(self) -> None:
         cap = 2 * self.pose.shape[0]
-        for name in ("pose", "parent", "tree", "kappa", "length"):
+        for name in ("pose", "parent", "tree", "kappa", "length", "tail"):
             old = getattr(self, name)
             new = np.empty((cap, *old.shape[1:]), dtype=old.dtype)
             new[: self.n] = old[: self.n]
             setattr(self, name, new)
 
     def add(self, pose: tuple[float, float, float, float, float], parent: int,
-            kappa: float, length: float, new_tree: bool = False) -> int:
+            kappa: float, length: float, new_tree: bool = False, tail: float = 0.0) -> int:
         if self.n == self.pose.shape[0]:
             self._grow()
         i = self.n
@@ -50,12 +54,15 @@ class Forest:
         self.parent[i] = parent
         self.kappa[i] = kappa
         self.length[i] = length
+        self.tail[i] = tail
         if new_tree or self.n_trees == 0:
             self.tree[i] = self.n_trees
             self.tree_roots.append(i)
             self.n_trees += 1
         else:
             self.tree[i] = self.tree[parent]
+            if self.tree[i] != self.n_trees - 1:
+                self.contiguous = False
         self.n += 1
         return i
 
@@ -75,19 +82,27 @@ class Forest:
         """Node minimising distance + heading_weight_m·|heading error| to the target, over
         one tree (or all when `tree` is None).
 
-        Only the newest tree ever grows (Appendix A makes each new tree the active one), so a
-        tree's nodes are the contiguous range from its root to the next tree's root."""
-        lo, hi = 0, self.n
-        if tree is not None:
-            lo = self.tree_roots[tree]
-            hi = self.tree_roots[tree + 1] if tree + 1 < self.n_trees else self.n
-        p = self.pose[lo:hi]
+        Appendix A grows only the newest tree, so a tree's nodes are usually the contiguous
+        range from its root to the next tree's root (`members`)."""
+        ids = self.members(tree)
+        p = self.pose[ids]
         dx, dy = tx - p[:, X], ty - p[:, Y]
         cost = np.hypot(dx, dy)
         if heading_weight_m > 0:
             err = np.abs((np.arctan2(dy, dx) - p[:, PSI] + math.pi) % (2 * math.pi) - math.pi)
             cost += heading_weight_m * err
-        return lo + int(np.argmin(cost))
+        best = int(np.argmin(cost))
+        return int(ids[best]) if isinstance(ids, np.ndarray) else ids.start + best
+
+    def members(self, tree: int | None) -> slice | np.ndarray:
+        """The node indices of one tree (all nodes when None): a slice while every tree is
+        a contiguous range, else an index array."""
+        if tree is None:
+            return slice(0, self.n)
+        if self.contiguous:
+            return slice(self.tree_roots[tree],
+                         self.tree_roots[tree + 1] if tree + 1 < self.n_trees else self.n)
+        return np.flatnonzero(self.tree[: self.n] == tree)
 
     def branch(self, node: int) -> np.ndarray:
         """Node indices from the first root to `node`."""
@@ -109,9 +124,32 @@ class Continuation:
 
     @classmethod
     def from_forest(cls, forest: Forest, node: int) -> Continuation:
+        """The branch from the first root to `node`; a turn-then-straight edge (a tail) is
+        two arcs here, with the pose where the turn ends between them (no tree node)."""
         ids = forest.branch(node)
-        return cls(forest.pose[ids].copy(), forest.kappa[ids[1:]].copy(),
-                   forest.length[ids[1:]].copy())
+        poses = forest.pose[ids].copy()
+        kappa, length = forest.kappa[ids[1:]].copy(), forest.length[ids[1:]].copy()
+        tail = forest.tail[ids[1:]]
+        split = np.flatnonzero(tail > 0.0)
+        if split.size == 0:
+            return cls(poses, kappa, length)
+        out_p, out_k, out_l = [poses[:1]], [], []
+        for i in range(kappa.size):
+            if tail[i] > 0.0:
+                x, y, z, psi, t = poses[i]
+                arc = float(length[i] - tail[i])
+                frac = arc / float(length[i])
+                ax, ay, ah = arc_points(x, y, psi, float(kappa[i]), np.array([arc]))[0]
+                via = (ax, ay, z + frac * (poses[i + 1, ALT] - z), ah,
+                       t + frac * (poses[i + 1, T] - t))
+                out_p.append(np.array([via]))
+                out_k += [float(kappa[i]), 0.0]
+                out_l += [arc, float(tail[i])]
+            else:
+                out_k.append(float(kappa[i]))
+                out_l.append(float(length[i]))
+            out_p.append(poses[i + 1: i + 2])
+        return cls(np.concatenate(out_p), np.array(out_k), np.array(out_l))
 
     @property
     def length_m(self) -> float:

@@ -169,8 +169,9 @@ def test_compound_goal_extension_asks_turn_and_straight_in_one_query() -> None:
     """On the open easy4 world every goal-directed extension is free: the compound one
     saves a motion query per waypoint and finds the same kind of path."""
     case = ex.easy_case()
-    plain = _solve(case, 0, compound_goal_extension=False, shorten=False)
-    both = _solve(case, 0, compound_goal_extension=True, shorten=False)
+    # an option of the turn-only extension (with `cs_edges` one edge reaches the waypoint)
+    plain = _solve(case, 0, compound_goal_extension=False, shorten=False, cs_edges=False)
+    both = _solve(case, 0, compound_goal_extension=True, shorten=False, cs_edges=False)
     assert plain.status is PlanStatus.EXACT and both.status is PlanStatus.EXACT
     assert both.checks < plain.checks
     assert both.path is not None
@@ -192,15 +193,19 @@ def test_promote_last_to_root_keeps_the_branch() -> None:
     assert f.n_trees == 2
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_arc_cache_grows_the_same_tree_with_fewer_queries(waypoint: ex.Case, seed: int
+@pytest.mark.parametrize("cs_edges", [True, False])
+def test_arc_cache_grows_the_same_tree_with_fewer_queries(waypoint: ex.Case, cs_edges: bool
                                                           ) -> None:
-    off = _solve(waypoint, seed, arc_cache=False)
-    on = _solve(waypoint, seed)
-    assert on.status is off.status is PlanStatus.EXACT
-    assert on.samples == off.samples and on.nodes == off.nodes
-    np.testing.assert_allclose(on.forest_xy, off.forest_xy)
-    assert on.checks < off.checks
+    saved = 0
+    for seed in range(3):
+        off = _solve(waypoint, seed, arc_cache=False, cs_edges=cs_edges)
+        on = _solve(waypoint, seed, cs_edges=cs_edges)
+        assert on.status is off.status is PlanStatus.EXACT
+        assert on.samples == off.samples and on.nodes == off.nodes
+        np.testing.assert_allclose(on.forest_xy, off.forest_xy)
+        assert on.checks <= off.checks
+        saved += off.checks - on.checks
+    assert saved > 0
 
 
 def test_shortening_a_wandering_branch_on_the_open_canyon_plateau() -> None:

@@ -8,6 +8,13 @@ the node's heading, whose curvature is the one that passes through the target, c
 parent's heading and has curvature ≤ 1/R, so every root-to-leaf branch is G¹-continuous and
 flyable; the source's holonomic sphere is the R = 0 case (straight segments).
 
+Free fixed-wing extension toward a target the nose does not face is, with `cs_edges` (the
+default since session 5), the whole Dubins "turn, then straight" way to it as ONE edge: the
+max-rate arc onto the tangent through the target and the straight leg along it (an
+`Extension` with a `tail_m`). The source's free extension reaches its sample, and Appendix
+A's connection into TC_next assumes it; the turn alone (`cs_edges=False`) stops where the
+nose faces the target and leaves the straight leg to a second extension — and node.
+
 An arc is collision-checked as chords; the chord count keeps the sagitta (the arc's largest
 distance from its chord, l²κ/8 for a chord of arc length l) below `chord_tol_m`, which is the
 margin by which the swept safety sphere may be under-estimated (documented, and used by the

@@ -83,7 +83,7 @@ class SupervisorSection:
     # ... flying a verified mission or a loiter, the leg is flown only in danger: deeper in
     # the clearance than this (m), or nearer a sensed point than obstacle_clearance_m less
     # escape_point_margin_m (m); a plan or a fallback still escapes first at any depth
-    escape_depth_m: float = 25.0
+    escape_depth_m: float = 50.0
     escape_point_margin_m: float = 10.0
 
 

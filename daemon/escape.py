@@ -172,7 +172,7 @@ def is_inside(position: Sequence[float], prisms: Sequence[Any], margin_m: float)
 
 
 # -- the trigger: "cannot plan from here" and "in danger" -------------------------------------
-ESCAPE_DEPTH_M = 25.0  # default `supervisor.escape_depth_m` (see `in_danger`)
+ESCAPE_DEPTH_M = 50.0  # default `supervisor.escape_depth_m` (see `in_danger`)
 POINT_MARGIN_M = 10.0  # default `supervisor.escape_point_margin_m` (see `in_danger`)
 
 
@@ -201,16 +201,20 @@ def in_danger(depth_m: float, nearest_point_m: float, *, clearance_m: float,
     deeper than `escape_depth_m`, or nearer the nearest remembered sensed point (3-D,
     `nearest_point_m`) than the obstacle clearance `clearance_m` less `point_margin_m`.
 
-    The prisms are the sensed points' 50 m cells grown by the clearance, so their edge can
-    lie a cell's width further from the points than the clearance: a revised mission
-    tracked a few metres off its line enters them while every sensed point is still far
-    (the README demo: 0.9 m inside, 164 m from the nearest point; the session-4 campaigns:
-    0–5 m inside at 130–190 m). The depth tolerance is above that tracking error and below
-    a cell's width, so a course that keeps closing in is still caught within ~1 s of flight
-    at 25–35 m/s; the point distance catches an approach to the points themselves however
-    shallow the prism edge (a point at a cell's corner). 3-D, not horizontal: it is the
-    clearance the threat monitor and the planner's obstacle boxes keep, and the smaller of
-    the two (a point below or above the aircraft counts as near as it is)."""
+    The prisms are the sensed points' 50 m cells grown by the clearance, with tops the
+    planner assumes unknown (`planner_adapter.unknown_tops`), so their edge can lie far from
+    the points: a revised mission tracked a few metres off its line enters them while every
+    sensed point is still far (the README demo: 0.9 m inside, 164 m from the nearest point;
+    the session-4 campaigns: 0–5 m inside at 130–190 m). With a 25 m tolerance the first
+    session-5 re-flights (`d308cc4`) still escaped in most runs that came inside, every time
+    on the depth (25–28 m, reached 0.1–1.8 s after the entry) with the nearest sensed point
+    125–292 m away; the point rule never fired. The depth tolerance is therefore half the
+    clearance (50 m): deeper, the planner's own model of the obstacle (its cells, their
+    unknown tops — how GC 98 touched a dome above the sensed band) is nearer than half the
+    clearance. The point distance catches an approach to the points themselves however
+    shallow the prism's edge is there. 3-D, not horizontal: it is the distance the threat
+    monitor keeps from the legs ahead (`daemon.monitor`), and the smaller of the two (a
+    point below or above the aircraft counts as near as it is)."""
     if not depth_m < 0.0:
         return False
     return bool(depth_m < -escape_depth_m or nearest_point_m < clearance_m - point_margin_m)

@@ -23,6 +23,8 @@ Two independent implementations share one contract (tests/planning/test_collisio
 from __future__ import annotations
 
 import math
+import threading
+import weakref
 from collections.abc import Iterator
 from typing import Protocol
 
@@ -46,8 +48,44 @@ class PlanarBackend(Protocol):
         ...
 
 
+_THREAD_COPIES: dict[tuple[int, int], shapely.Geometry] = {}
+_COPIES_LOCK = threading.Lock()
+
+
+def _drop_copies(source_id: int) -> None:
+    with _COPIES_LOCK:
+        for key in [k for k in _THREAD_COPIES if k[0] == source_id]:
+            del _THREAD_COPIES[key]
+
+
+def thread_prepared(geom: shapely.Geometry) -> shapely.Geometry:
+    """A prepared copy of `geom` private to the calling thread, made once per (geometry,
+    thread) and dropped with the geometry.
+
+    GEOS prepared geometries are not thread-safe (libgeos/geos#825: lazily built indexes and
+    a stateful segment intersector), and shapely releases the GIL inside its predicates. The
+    daemon's planner thread and its main loop query the same map layers (each through its
+    own `CollisionWorld`, built from one `StaMap`), and the planner's worlds hold the very
+    prism footprints the main loop measures the clearance with: preparing or querying one
+    prepared geometry from both threads crashed a campaign daemon (SIGSEGV in `intersects`,
+    Grand Canyon case 6, session 5). So the caller's geometry is never prepared in place,
+    and no prepared geometry is shared between threads."""
+    key = (id(geom), threading.get_ident())
+    g = _THREAD_COPIES.get(key)
+    if g is None:
+        g = shapely.from_wkb(shapely.to_wkb(geom))  # an exact, independent copy
+        shapely.prepare(g)
+        with _COPIES_LOCK:
+            first = not any(k[0] == key[0] for k in _THREAD_COPIES)
+            _THREAD_COPIES[key] = g
+        if first:
+            weakref.finalize(geom, _drop_copies, key[0])
+    return g
+
+
 class PreparedShapelyBackend:
-    """Obstacles as one prepared shapely geometry; GEOS answers every query."""
+    """Obstacles as one prepared shapely geometry; GEOS answers every query (on this
+    thread's prepared copy, `thread_prepared`)."""
 
     name = "shapely"
 
@@ -56,7 +94,6 @@ class PreparedShapelyBackend:
         self.geometry = geom
         self._empty = bool(shapely.is_empty(geom))
         if not self._empty:
-            shapely.prepare(geom)
             self._bounds = shapely.bounds(geom)
 
     def points_blocked(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
@@ -68,7 +105,8 @@ class PreparedShapelyBackend:
         xmin, ymin, xmax, ymax = self._bounds
         near = (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
         if near.any():
-            out[near] = shapely.intersects_xy(self.geometry, x[near], y[near])
+            out[near] = shapely.intersects_xy(thread_prepared(self.geometry), x[near],
+                                              y[near])
         return out
 
     def segments_blocked(self, ax_m: np.ndarray, ay_m: np.ndarray,
@@ -89,7 +127,7 @@ class PreparedShapelyBackend:
         coords[:, 1, 0] = bx[idx]
         coords[:, 1, 1] = by[idx]
         lines = shapely.linestrings(coords)
-        out[idx] = shapely.intersects(self.geometry, lines)
+        out[idx] = shapely.intersects(thread_prepared(self.geometry), lines)
         return out
 
 

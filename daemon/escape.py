@@ -10,7 +10,12 @@ through it is clear. Campaign case GC 98 (a 1500 m dome over the goal) was there
 aircraft turned into the dome's face on a layer change's climb, no circle was clear, RTL
 turned on into the face (0.7 m inside it).
 
-This module is the geometry of the escape rule, pure and vectorised:
+This module is the trigger and the geometry of the escape rule, pure and vectorised:
+
+- `cannot_plan_from` / `in_danger` (session 5): inside the clearance at all — no plan or
+  fallback may start here, the escape comes first — versus in danger there (deeper than a
+  tolerance, or nearer a sensed point, `nearest_point_m`, than the clearance less a
+  margin) — the only reason to leave a verified mission or a loiter for an escape leg;
 
 - `clearance_depth_m`: the signed distance from the aircraft to the edge of the sensed
   clearance at its altitude (negative inside): the prisms as the planner's world holds them

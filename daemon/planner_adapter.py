@@ -536,9 +536,13 @@ class NoMapPort:
                                       reason="no map: no route ahead")
         local = self.local_map(request)
         self.last_map = local
+        from planning.ddrrt import DdrrtParams
+        from planning.ddrrt.nomap import no_map_params
+
         port = DdrrtPort(local, r_safe_m=self._r_safe_m,
                          obstacle_clearance_m=self._clearance_m, layer=0,
-                         params=self._params, seed=self._seed)
+                         params=no_map_params(self._params if self._params is not None
+                                              else DdrrtParams()), seed=self._seed)
         port.sensed_in_map = True
         d = port.plan(request, stop, progress)
         return sv.PlannerDecision(

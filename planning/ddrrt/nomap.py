@@ -171,6 +171,17 @@ class NoMapResult:
     checks: int
 
 
+def no_map_params(params: DdrrtParams) -> DdrrtParams:
+    """`params` for planning on a no-map local decomposition: the turn-only free edge
+    (`cs_edges=False`, session 5). The local cells span the domain between the sensed boxes
+    and their portals are kilometres tall; the source's waypoints along a reroute cross a
+    portal at its midpoint, and a turn-then-straight edge flies all the way there — the
+    no-map loop-in's detour went 2.3 km past the mast and back, and the goal was not reached
+    in the run's time. Until the corridor waypoints cross a portal where the line to the
+    next one does, no-map planning keeps the sessions 1–4 edge."""
+    return replace(params, cs_edges=False)
+
+
 class NoMapPlanner:
     """V-3-6: plan with no STA map (see the module docstring)."""
 
@@ -181,7 +192,7 @@ class NoMapPlanner:
         self.checker = checker
         self.domain = domain_m
         self.z_layer = z_layer_m
-        self.params = params if params is not None else DdrrtParams()
+        self.params = no_map_params(params if params is not None else DdrrtParams())
         self.sheet = sheet if sheet is not None else DetectionSheet()
         self.seed = seed
         self.pdr_share = pdr_share

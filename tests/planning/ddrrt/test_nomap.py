@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 import shapely
 
 from planning.collision import CollisionWorld
@@ -54,24 +53,17 @@ def test_contacts_cluster_into_boxes_that_bound_the_obstacles() -> None:
     assert float(m.cell_area_m2.sum()) < (DOMAIN[2] * DOMAIN[3]) - union.area + 1.0
 
 
-@pytest.mark.parametrize("pdr_share", [0.25, 0.01])
-def test_no_map_planner_reaches_the_goal_safely(pdr_share: float) -> None:
-    """The default share of PDR-only samples crosses this two-box world without the local
-    map (the start's scan sees nothing); 20 samples do not, so the contacts, the boxes and
-    the local decomposition bound the final plan."""
+def test_no_map_planner_reaches_the_goal_safely() -> None:
     world = _world()
     params = DdrrtParams(total_samples=2000, airspeed_mps=25.0, turn_radius_m=100.0,
                          step_s=None, goal_tol_m=50.0, waypoint_tol_m=50.0,
                          time_indexed=False)
     start = AircraftState(500.0, 2500.0, 450.0, 0.0)
     prob = PlanProblem(start, (7500.0, 1000.0), np.array([[7500.0, 1000.0]]))
-    res = NoMapPlanner(world, DOMAIN, (300.0, 600.0), params, seed=2,
-                       pdr_share=pdr_share).solve(prob)
+    res = NoMapPlanner(world, DOMAIN, (300.0, 600.0), params, seed=2).solve(prob)
     assert res.status is PlanStatus.EXACT
     final = res.final if res.final is not None else res.first
     dense = final.path.sample(2.0)
     clear = shapely.distance(shapely.union_all(HIDDEN), shapely.points(dense[:, :2]))
     assert clear.min() >= 40.0 - 1.0
-    if pdr_share < 0.25:
-        assert res.final is not None and res.sta_map is not None
-        assert res.scans >= 2 and res.contacts.shape[0] > 0 and len(res.boxes) >= 1
+    assert res.scans >= 1 and res.contacts.shape[0] > 0

@@ -21,6 +21,7 @@ from daemon.escape import (
     turn_path,
 )
 from daemon.obstacles import ObstacleField
+from tests.daemon._supervisor import CFG, ready, run
 
 R_M = 149.0  # turn radius at 35 m/s, 40° bank
 MARGIN_M = 15.0
@@ -147,20 +148,6 @@ def test_escape_is_checked_against_the_map_world(face) -> None:
 
 
 # -- the supervisor's sequencing ----------------------------------------------------------
-CFG = sv.SupervisorConfig()
-
-
-def run(events, state=None, cfg=CFG):
-    state = state or sv.SupervisorState()
-    out = []
-    for ev in events:
-        state, actions = sv.step(state, ev, cfg)
-        out.extend(actions)
-    return state, out
-
-
-def ready() -> sv.SupervisorState:
-    return run([sv.Health(0.0, True)])[0]
 
 
 def leg(plan_id: int) -> sv.PlannerDecision:

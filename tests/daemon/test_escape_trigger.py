@@ -30,6 +30,7 @@ from daemon.escape import (
 from daemon.obstacles import ObstacleField
 from strata.errors import InputFileError
 from tests.conftest import shared_dem
+from tests.daemon._supervisor import CFG, ready, run
 
 CLEAR_M = 100.0
 
@@ -67,20 +68,6 @@ def test_nearest_point_is_three_dimensional() -> None:
 
 
 # -- the supervisor ----------------------------------------------------------------------------
-CFG = sv.SupervisorConfig()
-
-
-def run(events, state=None, cfg=CFG):
-    state = state or sv.SupervisorState()
-    out = []
-    for ev in events:
-        state, actions = sv.step(state, ev, cfg)
-        out.extend(actions)
-    return state, out
-
-
-def ready() -> sv.SupervisorState:
-    return run([sv.Health(0.0, True)])[0]
 
 
 def escapes(actions) -> list[sv.CommandEscape]:

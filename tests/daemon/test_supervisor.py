@@ -18,7 +18,6 @@ from daemon.supervisor import (
     ResumeConfirmed,
     ResumeMission,
     SupervisorConfig,
-    SupervisorState,
     ThreatCleared,
     ThreatDetected,
     Tick,
@@ -26,23 +25,8 @@ from daemon.supervisor import (
     UploadFinished,
     UploadOutcome,
     UploadRevision,
-    step,
 )
-
-CFG = SupervisorConfig()
-
-
-def run(events, state=None, cfg=CFG):
-    state = state or SupervisorState()
-    out = []
-    for ev in events:
-        state, actions = step(state, ev, cfg)
-        out.extend(actions)
-    return state, out
-
-
-def ready() -> SupervisorState:
-    return run([Health(0.0, True)])[0]
+from tests.daemon._supervisor import CFG, ready, run
 
 
 def test_threat_sdr_reroute_upload_resume_back_to_nominal() -> None:

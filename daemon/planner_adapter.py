@@ -502,8 +502,11 @@ class NoMapPort:
                  params: Any = None, margin_m: float = 15.0, layer_half_m: float = 150.0,
                  domain_pad_m: float = 2000.0, seed: int = 0) -> None:
         self._r_safe_m = r_safe_m
+        from planning.ddrrt import DdrrtParams
+        from planning.ddrrt.nomap import no_map_params
+
         self._clearance_m = obstacle_clearance_m
-        self._params = params
+        self._params = no_map_params(params if params is not None else DdrrtParams())
         self.world_radius_m = float(margin_m)
         self._layer_half_m = layer_half_m
         self._pad_m = domain_pad_m
@@ -536,13 +539,9 @@ class NoMapPort:
                                       reason="no map: no route ahead")
         local = self.local_map(request)
         self.last_map = local
-        from planning.ddrrt import DdrrtParams
-        from planning.ddrrt.nomap import no_map_params
-
         port = DdrrtPort(local, r_safe_m=self._r_safe_m,
                          obstacle_clearance_m=self._clearance_m, layer=0,
-                         params=no_map_params(self._params if self._params is not None
-                                              else DdrrtParams()), seed=self._seed)
+                         params=self._params, seed=self._seed)
         port.sensed_in_map = True
         d = port.plan(request, stop, progress)
         return sv.PlannerDecision(

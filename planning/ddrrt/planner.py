@@ -434,8 +434,10 @@ class DDRRT:
                 return False, min(n_arc, int(blk_lo / (arc_m / n_arc) + 1e-9))
         pts = self.steer.chords(float(p[X]), float(p[Y]), float(p[PSI]), ext)
         ts = None
+        s_chord: np.ndarray | None = None  # arc length at each chord end, when needed
         if run.queries.time_indexed:
-            ts = float(p[T]) + self.steer.chord_s(ext) / self.params.airspeed_mps
+            s_chord = self.steer.chord_s(ext)
+            ts = float(p[T]) + s_chord / self.params.airspeed_mps
         k = run.queries.motion_prefix(pts[:, :2], ts)
         ok = k == pts.shape[0] - 1
         if not ok:
@@ -443,7 +445,7 @@ class DDRRT:
         if key is not None:
             free_m, blk_lo, blk_hi = run.arc_cache.get(key, (0.0, math.inf, math.inf))
             if ext.tail_m > 0.0:
-                sk = self.steer.chord_s(ext)
+                sk = s_chord if s_chord is not None else self.steer.chord_s(ext)
                 if ok or sk[k + 1] > arc_m + 1e-9:  # the turn itself is free
                     free_m = max(free_m, arc_m)
                 else:
@@ -826,7 +828,7 @@ class DDRRT:
             x2 = np.array(map_one(u, v, g_next, self.params.sampler))
             node, ext, ok = self._try_extend(run, x2, run.active_tree)
             if (ok and in_cell(ext.end_x_m, ext.end_y_m, g_next)
-                    and not (run.dead_roots and self._dead_root(run, ext))
+                    and not self._dead_root(run, ext)
                     and self._viable_root(run, node, ext)):
                 new_node = self._add(run, node, ext, new_tree=True)
                 run.active_tree = int(run.forest.tree[new_node])

@@ -130,8 +130,7 @@ class Continuation:
         poses = forest.pose[ids].copy()
         kappa, length = forest.kappa[ids[1:]].copy(), forest.length[ids[1:]].copy()
         tail = forest.tail[ids[1:]]
-        split = np.flatnonzero(tail > 0.0)
-        if split.size == 0:
+        if not (tail > 0.0).any():
             return cls(poses, kappa, length)
         out_p, out_k, out_l = [poses[:1]], [], []
         for i in range(kappa.size):

@@ -125,8 +125,8 @@ def clearance_depth_m(xy: np.ndarray, alt_amsl_m: float, prisms: Sequence[Any],
 
     One vectorised pass: the (N, M) point–footprint distances in a single shapely call, and
     the distances to the boundaries only for the (few) pairs whose point lies in the
-    footprint (distance 0) — the same answers as the per-prism loop it replaced
-    (`_clearance_depth_loop_m`, kept for the test that says so)."""
+    footprint (distance 0) — the same answers as the per-prism loop it replaced (kept in
+    `tests/daemon/test_escape_trigger.py` as the test's reference)."""
     p = np.asarray(xy, dtype=float).reshape(-1, 2)
     out = np.full(len(p), np.inf)
     prs = _footprint_arrays(prisms, margin_m, alt_amsl_m)
@@ -143,30 +143,6 @@ def clearance_depth_m(xy: np.ndarray, alt_amsl_m: float, prisms: Sequence[Any],
     deepest = np.where(inside, depth, 0.0).min(axis=1)
     nearest_out = np.where(inside, np.inf, depth).min(axis=1)
     return np.where(inside.any(axis=1), deepest, nearest_out)
-
-
-def _clearance_depth_loop_m(xy: np.ndarray, alt_amsl_m: float, prisms: Sequence[Any],
-                            margin_m: float) -> np.ndarray:
-    """`clearance_depth_m` as it was computed before session 5: one shapely pass per prism
-    (the reference the vectorised version is tested and timed against)."""
-    p = np.asarray(xy, dtype=float).reshape(-1, 2)
-    out = np.full(len(p), np.inf)
-    prs = _footprint_arrays(prisms, margin_m, alt_amsl_m)
-    if not prs or len(p) == 0:
-        return out
-    pts = shapely.points(p)
-    inside_any = np.zeros(len(p), dtype=bool)
-    deepest = np.zeros(len(p))
-    for pr in prs:
-        fp = pr.footprint
-        d_out = shapely.distance(pts, fp) - margin_m
-        inside = shapely.contains(fp, pts) | (d_out < 0.0)
-        d_in = -(shapely.distance(pts, fp.boundary) + margin_m)
-        depth = np.where(shapely.contains(fp, pts), d_in, d_out)
-        out = np.minimum(out, np.where(inside, np.inf, depth))
-        deepest = np.where(inside, np.minimum(deepest, depth), deepest)
-        inside_any |= inside
-    return np.where(inside_any, deepest, out)
 
 
 def is_inside(position: Sequence[float], prisms: Sequence[Any], margin_m: float) -> bool:

@@ -9,9 +9,12 @@ from __future__ import annotations
 import math
 import time
 import types
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pytest
+import shapely
 
 from daemon import supervisor as sv
 from daemon.app import Daemon
@@ -21,7 +24,7 @@ from daemon.contacts import Pose
 from daemon.escape import (
     ESCAPE_DEPTH_M,
     POINT_MARGIN_M,
-    _clearance_depth_loop_m,
+    _footprint_arrays,
     cannot_plan_from,
     clearance_depth_m,
     in_danger,
@@ -65,6 +68,31 @@ def test_nearest_point_is_three_dimensional() -> None:
     assert nearest_point_m((100.0, 0.0, 1000.0), pts) == pytest.approx(100.0)
     assert nearest_point_m((0.0, 60.0, 1080.0), pts) == pytest.approx(100.0)
     assert math.isinf(nearest_point_m((0.0, 0.0, 0.0), np.zeros((0, 3))))
+
+
+def _clearance_depth_loop_m(xy: np.ndarray, alt_amsl_m: float, prisms: Sequence[Any],
+                            margin_m: float) -> np.ndarray:
+    """`daemon.escape.clearance_depth_m` as it was computed before session 5: one shapely
+    pass per prism (the reference the vectorised version is tested and timed against)."""
+    p = np.asarray(xy, dtype=float).reshape(-1, 2)
+    out = np.full(len(p), np.inf)
+    prs = _footprint_arrays(prisms, margin_m, alt_amsl_m)
+    if not prs or len(p) == 0:
+        return out
+    pts = shapely.points(p)
+    inside_any = np.zeros(len(p), dtype=bool)
+    deepest = np.zeros(len(p))
+    for pr in prs:
+        fp = pr.footprint
+        d_out = shapely.distance(pts, fp) - margin_m
+        inside = shapely.contains(fp, pts) | (d_out < 0.0)
+        d_in = -(shapely.distance(pts, fp.boundary) + margin_m)
+        depth = np.where(shapely.contains(fp, pts), d_in, d_out)
+        out = np.minimum(out, np.where(inside, np.inf, depth))
+        deepest = np.where(inside, np.minimum(deepest, depth), deepest)
+        inside_any |= inside
+    return np.where(inside_any, deepest, out)
+
 
 
 # -- the supervisor ----------------------------------------------------------------------------
